@@ -56,7 +56,8 @@ import pandas as pd
 
 __all__ = ["DetectorParameters", "AssociationResult", "CRITERIA", "EVIDENCE_UNITS",
            "running_median", "snapshot_weights", "time_above", "longest_time_above",
-           "system_evidence", "final_host", "choose_comparisons", "detect_associations"]
+           "system_evidence", "final_host", "choose_comparisons", "detect_associations",
+           "chosen_system"]
 
 #: Which tidal-dominance measure decides (``DetectorParameters.criterion``).
 CRITERIA = ("q_tid", "force_ratio", "both", "either")
@@ -685,3 +686,33 @@ def detect_associations(diagnostics, trace=None, *, parameters=None, systems=Non
     ev.attrs["units"] = units
     cand.attrs["units"] = dict(units, comparisons="")
     return AssociationResult(cand, ev, comp_df, asdict(p))
+
+
+def chosen_system(evidence, system=None):
+    """The system chapter 7 shows: the named one, else the top-ranked candidate,
+    else (none flagged) the best-scoring system examined.
+
+    Parameters
+    ----------
+    evidence : pandas.DataFrame
+        `AssociationResult.evidence` (columns ``system, candidate, score``).
+    system : optional
+        A system named by the user (need not be in ``evidence``).
+
+    Returns
+    -------
+    (system, flagged, row)
+        The system, whether the detector flagged it, and its evidence row
+        (pandas.Series, or None when the named system was not examined).
+    """
+    ev = evidence if evidence is not None else pd.DataFrame()
+    if system is not None:
+        row = ev[ev["system"] == system] if len(ev) else ev
+        if not len(row):
+            return system, False, None
+        return system, bool(row["candidate"].iloc[0]), row.iloc[0]
+    if not len(ev):
+        raise ValueError("no system was examined by the detector; name the system to show")
+    best = ev.sort_values(["candidate", "score"], ascending=[False, False],
+                          kind="stable").iloc[0]
+    return best["system"], bool(best["candidate"]), best

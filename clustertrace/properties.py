@@ -9,7 +9,8 @@ Pure functions (arrays in, numbers out, code units pc, Msun, Myr):
 - `angular_momentum`, `specific_angular_momentum` (Figs. 6.12, 6.13);
 - `local_density` (eq. 6.1, 5th-7th neighbours, scipy cKDTree),
   `local_density_bias`, `fit_power_law_slope` (Fig. 6.8 inner slope);
-- `iso_density_mass`, `iso_potential_mass` (reference lines of Fig. 6.11).
+- `iso_density_mass`, `iso_potential_mass`, `clump_relation_mass` (reference
+  lines of Fig. 6.11).
 
 Table functions (stream a series one snapshot at a time):
 
@@ -42,7 +43,8 @@ __all__ = [
     "cumulative_mass_profile", "enclosed_mass_slope", "inertia_tensor",
     "sphericity", "angular_momentum", "specific_angular_momentum",
     "local_density", "local_density_bias", "fit_power_law_slope",
-    "iso_density_mass", "iso_potential_mass", "sink_table", "cluster_table",
+    "iso_density_mass", "iso_potential_mass", "clump_relation_mass",
+    "URQUHART_2014", "sink_table", "cluster_table",
     "cluster_reservoir_table", "totals_table", "velocity_distance",
     "density_profile", "labels_at", "accretion_distance_table",
 ]
@@ -412,6 +414,37 @@ def iso_potential_mass(radius, potential_cgs):
     """
     phi = abs(float(potential_cgs)) / cu.POTENTIAL_CGS
     return phi * np.asarray(radius, dtype=float) / cu.G
+
+
+#: The clump mass-radius relation of Fig. 6.11, log10 M = a + b log10 R_eff
+#: (M [Msun], R_eff [pc]): (a, b) = (3.42, 1.67) for the ATLASGAL clumps
+#: hosting RMS massive young stellar objects and HII regions, Urquhart et al.
+#: (2014, MNRAS 443, 1555).  The thesis draws "the Urquhart et al. (2014) M-R
+#: relation" without printing it (and cites the companion paper MNRAS 437,
+#: 1791); these coefficients are our reading of the paper's fit, set them in
+#: the configuration (``tables.clump_relation``) to use another.
+URQUHART_2014 = (3.42, 1.67)
+
+
+def clump_relation_mass(radius, coefficients=URQUHART_2014):
+    """Mass of the clump mass-radius relation M = 10^a R^b.
+
+    Parameters
+    ----------
+    radius : array_like
+        Clump effective radius R [pc].  Fig. 6.11 plots against twice the
+        clusters' half-mass radius; the relation is drawn at R = half the
+        abscissa (radius against radius).
+    coefficients : (float, float)
+        (a, b): log10 of the mass [Msun] at 1 pc, and the slope.
+
+    Returns
+    -------
+    ndarray
+        Mass [Msun].
+    """
+    a, b = (float(c) for c in coefficients)
+    return 10.0 ** a * np.asarray(radius, dtype=float) ** b
 
 
 # ---------------------------------------------------------------------------

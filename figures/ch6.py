@@ -322,7 +322,8 @@ def fig_6_10(cluster_res):
 
 def fig_6_11(clusters, reference):
     """Fig. 6.11: cluster mass vs 2 x half-mass radius, all clusters all times,
-    coloured by time, with iso-density and iso-potential lines.
+    coloured by time, with iso-density and iso-potential lines and the clump
+    mass-radius relation (solid magenta, as in the thesis) when given.
 
     Parameters
     ----------
@@ -338,6 +339,10 @@ def fig_6_11(clusters, reference):
     colours = iter(("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple",
                     "tab:brown", "tab:pink", "tab:olive"))
     for (kind, value), g in reference.groupby(["kind", "value"], sort=False):
+        if kind == "clumps":
+            ax.plot(g["R"], g["M"], "-", color="magenta", lw=1.5,
+                    label=rf"clumps, Urquhart et al. 2014 (M $\propto$ R$^{{{value:.2f}}}$)")
+            continue
         if kind == "density":
             lab = rf"$\rho$ = {value:.0e} {MSUN} pc$^{{-3}}$"
             ls = "--"

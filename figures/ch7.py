@@ -17,6 +17,8 @@ import numpy as np
 import pandas as pd
 from matplotlib.patches import Circle
 
+from clustertrace.associations import chosen_system
+
 from .style import new_figure, save_figure
 
 __all__ = ["SYSTEM_COLOURS", "fig_7_1", "fig_7_2", "fig_7_3", "fig_7_4", "fig_7_5",
@@ -427,19 +429,13 @@ def _tables(diagnostics, detection):
     return d, det
 
 
-def _pick_system(det, systems, system):
+def _pick_system(det, system):
     """(system, flagged?, evidence row or None)."""
     ev = det.get("evidence")
-    if system is not None:
-        row = ev[ev["system"] == system] if ev is not None else pd.DataFrame()
-        flagged = bool(row["candidate"].iloc[0]) if len(row) else False
-        return system, flagged, (row.iloc[0] if len(row) else None)
-    if ev is None or not len(ev):
+    if system is None and (ev is None or not len(ev)):
         raise ValueError("draw_chapter7: no detection given; name the system to draw "
                          "(system=)")
-    best = ev.sort_values(["candidate", "score"], ascending=[False, False],
-                          kind="stable").iloc[0]
-    return best["system"], bool(best["candidate"]), best
+    return chosen_system(ev, system)
 
 
 def draw_chapter7(diagnostics, detection, out_dir, provenance, *, system=None,
@@ -477,7 +473,7 @@ def draw_chapter7(diagnostics, detection, out_dir, provenance, *, system=None,
     """
     d, det = _tables(diagnostics, detection)
     systems, members = d["systems"], d["members"]
-    name, flagged, ev = _pick_system(det, systems, system)
+    name, flagged, ev = _pick_system(det, system)
     if comparisons is None:
         comp = det.get("comparisons")
         comparisons = (comp[comp["system"] == name].sort_values("rank")["comparison"].tolist()

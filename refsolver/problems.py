@@ -16,7 +16,7 @@ evrard     adiabatic collapse of a cold rho ~ 1/r gas sphere (self-gravity)
 freefall   pressure-less collapse of a uniform sphere (gravity only)
 rotating   uniform sphere in solid-body rotation (angular momentum test)
 spiral     the thesis's spiral-arm problem, from `refsolver.spiral`
-           (imported only when asked for)
+           (imported only when asked for; also called ``spiral-arm``)
 =========  ==============================================================
 
 Particle distributions (all seeded, deterministic):
@@ -40,6 +40,7 @@ from __future__ import annotations
 import importlib
 import inspect
 import math
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -872,6 +873,9 @@ PROBLEMS: dict[str, ProblemSpec] = {
     "spiral": ProblemSpec("spiral", "spiral-arm gas flow of the thesis (refsolver.spiral, "
                           "imported when asked for)", _build_spiral, None, 1, None),
 }
+#: Other names of problems (issue #5 calls the default problem "spiral-arm").
+ALIASES = {"spiral-arm": "spiral"}
+PROBLEMS["spiral-arm"] = dataclasses.replace(PROBLEMS["spiral"], name="spiral-arm")
 
 
 def make_problem(name, n=None, seed=1, **options) -> Problem:

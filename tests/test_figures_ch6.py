@@ -158,9 +158,18 @@ def test_6_11_mass_vs_twice_hmr(inp):
     ok = cl["hmr_sinks"] > 0
     np.testing.assert_allclose(pts[:, 0], 2 * cl.loc[ok, "hmr_sinks"])
     np.testing.assert_allclose(pts[:, 1], cl.loc[ok, "m_sinks"])
-    assert len(ax.lines) == 5                    # three iso-density, two iso-potential
+    # three iso-density, two iso-potential lines and the clump relation
+    assert len(ax.lines) == 6
     iso = ref[(ref["kind"] == "density") & (ref["value"] == 100.0)]
     np.testing.assert_allclose(iso["M"], 4 / 3 * np.pi * 100.0 * iso["R"] ** 3)
+    # clumps: log10 M = 3.42 + 1.67 log10(R / 2); at R = 2 pc, 10^3.42 Msun
+    clumps = ref[ref["kind"] == "clumps"]
+    slope = np.polyfit(np.log10(clumps["R"]), np.log10(clumps["M"]), 1)[0]
+    assert slope == pytest.approx(1.67, abs=1e-12)
+    np.testing.assert_allclose(np.interp(np.log10(2.0), np.log10(clumps["R"]),
+                                         np.log10(clumps["M"])), 3.42, atol=1e-12)
+    drawn = [ln for ln in ax.lines if ln.get_color() == "magenta"]
+    assert len(drawn) == 1 and "Urquhart" in drawn[0].get_label()
 
 
 def test_6_12_6_18_6_19_all_clusters_all_times(inp):

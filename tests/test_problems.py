@@ -308,7 +308,9 @@ def test_rotating_problem():
 
 # ---------------------------------------------------------------- API
 def test_registry_lists_the_problems():
-    assert set(PROBLEMS) == {"sod", "sedov", "evrard", "freefall", "rotating", "spiral"}
+    assert set(PROBLEMS) == {"sod", "sedov", "evrard", "freefall", "rotating", "spiral",
+                             "spiral-arm"}
+    assert PROBLEMS["spiral-arm"].build is PROBLEMS["spiral"].build
     assert "gamma" in PROBLEMS["sod"].options and PROBLEMS["sod"].options["gamma"] == 5 / 3
     assert PROBLEMS["spiral"].options is None
 

@@ -47,7 +47,10 @@ def test_trace_summary_and_gallery(traced):
     assert "accretion history: exact" in text
     assert "sinks at the end: 24" in text
     assert "clusters found: 3 traced, 2 at the end; mergers (major / minor): 1 / 0" in text
-    assert "figures: 30 drawn, 0 skipped" in text
+    assert "figures: 42 drawn, 0 skipped" in text
+    # chapter 7: three bound clumps, none torn apart, so nothing is flagged and
+    # the best-scoring traced cluster is shown
+    assert "associations flagged: 0; chapter 7 shows traced cluster" in text
     assert f"gallery: {out / 'figures' / 'index.html'}" in text
     assert re.search(r"peak memory \d+ MB", text)
     html = (out / "figures" / "index.html").read_text()
@@ -196,4 +199,4 @@ def test_trace_on_the_shared_phantom_run(tmp_path, capsys):
     assert (prof["e_th"] > 0).any()
     html = (out / "figures" / "index.html").read_text()
     assert 'id="fig-5.4"' in html and 'id="fig-6.14"' in html
-    assert "figures: 30 drawn, 0 skipped" in text
+    assert "figures: 42 drawn, 0 skipped" in text

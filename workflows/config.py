@@ -64,7 +64,28 @@ DEFAULTS: dict[str, dict] = {
         "gas_radius": 3.0,        # Fig. 6.14: gas within this distance [pc]
         "iso_densities": [1.0, 100.0, 10000.0],   # Fig. 6.11 iso-density lines [Msun pc^-3]
         "iso_potentials": [1e11, 1e12],           # Fig. 6.11 iso-potential lines [cm^2 s^-2]
+        "clump_relation": [3.42, 1.67],   # Fig. 6.11 clump M-R line: log10 M [Msun] at 1 pc, slope; [] = none
         "n_reference_clusters": 10,   # Fig. 6.6: clusters whose centre of mass is the origin
+    },
+    "associations": {
+        "membership": "ever",     # traced cluster -> sink set: "ever", "last" or "peak"
+        "system": -1,             # traced cluster drawn in chapter 7; -1 = the detector's choice
+        "comparisons": [],        # its comparison clusters; [] = the detector's choice
+        "external_gas": False,    # gas not to be accreted by a system counts as an external source
+        "gravity": "direct",      # tidal forces and pair energies: "direct" or "tree"
+        "map_background": 20000,  # Fig. 7.4: environment gas particles per map
+        "collapse_factor": 1.5,   # detector: largest hmr before the minimum / minimum
+        "expansion_factor": 1.25,  # detector: largest hmr after the minimum / minimum
+        "min_expansion_time": 0.5,  # detector: time expanded after the minimum [Myr]
+        "min_tidal_time": 0.5,    # detector: time tidally dominated after the minimum [Myr]
+        "criterion": "q_tid",     # detector: "q_tid", "force_ratio", "both" or "either"
+        "final_window": 0.5,      # detector: length of the final stretch [Myr]
+        "hmr": "conserved",       # detector: half-mass radius of "conserved" mass or "sinks"
+        "smooth": 3,              # detector: running-median window [snapshots], odd
+        "min_members": 6,         # detector: smallest system [sinks]
+        "absorbed_fraction": 0.5,  # detector: mass fraction in another cluster = absorbed
+        "n_comparisons": 2,       # detector: comparison clusters per candidate
+        "comparison_mass_factor": 5.0,  # detector: comparison mass within this factor
     },
     "maps": {
         "npix": 256,              # pixels per side of every map

@@ -373,6 +373,10 @@ def summary_lines(s) -> list:
                      f"{key['most massive final cluster: sink mass [Msun]']} Msun in "
                      f"{key['most massive final cluster: members']} sinks")
     comp = s["stages_computed"]
+    if "associations flagged" in key:
+        shown = next((v for n, v in key.items() if "chapter 7" in n), "-")
+        lines.append(f"[demo] associations flagged: {key['associations flagged']}; "
+                     f"chapter 7 shows {shown}")
     lines.append(f"[demo] stages computed: {comp} ({sum(comp.values())} recomputed)")
     lines.append(f"[demo] figures: {len(s['figures'])} drawn, {len(s['skipped'])} skipped")
     for e in s["skipped"]:

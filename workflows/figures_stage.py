@@ -6,7 +6,9 @@ module only picks the rows a figure shows (e.g. the last snapshot) and calls
 the drawing function of `figures.ch4` / `ch5` / `ch6`.
 
 Figures are registered in `FIGURES` (number, caption, drawing recipe) with
-`register`; the chapter 7 figures join the same list.  A recipe whose input
+`register`.  A recipe returns the figure, or ``(figure, fields)`` when its
+caption names run-dependent things (the chapter 7 system and its comparison
+clusters): the caption is then ``caption.format(**fields)``.  A recipe whose input
 table is missing (a stage skipped, e.g. for a series without gas) or empty
 raises `MissingInput`; the figure is then listed in the gallery as skipped,
 with the reason, instead of failing the run.
@@ -22,7 +24,7 @@ import numpy as np
 import pandas as pd
 
 from clustertrace import __version__
-from figures import ch4, ch5, ch6
+from figures import ch4, ch5, ch6, ch7
 from figures.gallery import write_gallery
 from figures.style import save_figure
 from .pipeline import MissingInput, PipelineResult
@@ -60,6 +62,7 @@ class Inputs:
         self.result = result
         self._cache = {}
         self.used = []
+        self.memo = {}
 
     def reset(self):
         """Start recording the inputs of a new figure."""
@@ -282,7 +285,8 @@ def _f6_10(inp):
 
 @register("6.11", "Cluster mass against twice the half-mass radius of its sinks, all clusters "
           "at all times, coloured by time, with iso-density (dashed) and iso-potential "
-          "(dotted) lines. (The Urquhart et al. 2014 clump relation is not drawn.)")
+          "(dotted) lines, and the clump mass-radius relation of Urquhart et al. (2014) "
+          "(solid magenta, at R_eff = half the abscissa).")
 def _f6_11(inp):
     return ch6.fig_6_11(inp.clusters(), inp.table("figure_data", "mass_radius_reference"))
 
@@ -359,6 +363,129 @@ def _f6_19(inp):
     return ch6.fig_6_19(cl)
 
 
+# ---------------------------------------------------------------- chapter 7
+#: Caption fields of a chapter 7 figure that was not drawn (gallery "skipped").
+CAPTION_FIELDS = {"what": "the association candidate", "cmp": "", "tmin": ""}
+
+
+class Association:
+    """The associations stage's tables and its choice of system (chapter 7)."""
+
+    def __init__(self, inp):
+        choice = inp.table("associations", "choice",
+                           nonempty="the detector examined no system")
+        row = choice.iloc[0]
+        self.systems = inp.table("associations", "systems")
+        self.members = inp.table("associations", "members")
+        self.inp = inp
+        self.system = int(row["system"])
+        self.comparisons = [int(c) for c in str(row["comparisons"]).split()]
+        self.t_min = float(row["t_min"]) if np.isfinite(row["t_min"]) else None
+        what = f"traced cluster {self.system}"
+        what += (" (flagged as an association)" if bool(row["flagged"]) else
+                 " (the best-scoring system; not flagged as an association)")
+        cmp_txt = ("; comparison clusters " + ", ".join(str(c) for c in self.comparisons)
+                   + " (blue, green)" if self.comparisons else "")
+        self.fields = dict(CAPTION_FIELDS, what=what, cmp=cmp_txt)
+
+    def out(self, fig, **extra):
+        return fig, dict(self.fields, **extra)
+
+
+def _assoc(inp):
+    if "association" not in inp.memo:
+        inp.memo["association"] = Association(inp)
+    a = inp.memo["association"]
+    inp.used += ["associations/choice", "associations/systems", "associations/members"]
+    return a
+
+
+@register("7.1", "x-z paths of the members of {what}: protosinks grey, sinks coloured by "
+          "time.")
+def _f7_1(inp):
+    a = _assoc(inp)
+    return a.out(ch7.fig_7_1(a.members, a.system))
+
+
+@register("7.2", "{what} before, at and after maximum compactness{tmin} and at "
+          "the end: member positions red over all their paths grey.")
+def _f7_2(inp):
+    a = _assoc(inp)
+    times = ch7.compactness_times(a.systems, a.system, a.t_min)
+    return a.out(ch7.fig_7_2(a.members, a.system, times), tmin=f" ({times[1]:.2f} Myr)")
+
+
+@register("7.3", "Positions and velocity arrows relative to the centre of mass of {what} "
+          "(red) and of the other sinks (grey) at the last snapshot.")
+def _f7_3(inp):
+    a = _assoc(inp)
+    return a.out(ch7.fig_7_3(inp.table("associations", "final_sinks"), a.members,
+                             a.systems, a.system))
+
+
+@register("7.4", "x-y and x-z maps at the first snapshot, maximum compactness and the last "
+          "snapshot of {what}{cmp}: their sinks (large dots) and their gas still to be "
+          "accreted (small dots) over a sample of the other gas (grey).")
+def _f7_4(inp):
+    a = _assoc(inp)
+    maps = inp.table("associations", "maps", nonempty="no particle to map")
+    return a.out(ch7.fig_7_4(maps, a.system, a.comparisons))
+
+
+@register("7.5", "Half-mass radius of {what}: conserved mass (sinks and gas still to be "
+          "accreted, blue) and sinks only (red).")
+def _f7_5(inp):
+    a = _assoc(inp)
+    return a.out(ch7.fig_7_5(a.systems, a.system))
+
+
+@register("7.6", "Local density (eq. 6.1) of each member sink of {what} (grey) and the "
+          "median over the members inside the half-mass radius (red).")
+def _f7_6(inp):
+    a = _assoc(inp)
+    return a.out(ch7.fig_7_6(a.systems, a.members, a.system))
+
+
+@register("7.7", "Volume density inside the half-mass radius, sinks only: {what} (red)"
+          "{cmp}.")
+def _f7_7(inp):
+    a = _assoc(inp)
+    return a.out(ch7.fig_7_7(a.systems, a.system, a.comparisons))
+
+
+@register("7.8", "Volume density inside the half-mass radius, sinks and gas still to be "
+          "accreted: {what} (red){cmp}.")
+def _f7_8(inp):
+    a = _assoc(inp)
+    return a.out(ch7.fig_7_8(a.systems, a.system, a.comparisons))
+
+
+@register("7.9", "The tidal force construction (schematic): the pulls of an external source "
+          "on the members, their mean, and the tidal forces of two sources and their sum.")
+def _f7_9(inp):
+    return ch7.fig_7_9()
+
+
+@register("7.10", "Median ratio of the tidal force to the self-gravity force on the members: "
+          "{what} (red){cmp}.")
+def _f7_10(inp):
+    a = _assoc(inp)
+    return a.out(ch7.fig_7_10(a.systems, a.system, a.comparisons))
+
+
+@register("7.11", "Binding ratio E_kin / |E_grav| (spherical): {what} (red){cmp}.")
+def _f7_11(inp):
+    a = _assoc(inp)
+    return a.out(ch7.fig_7_11(a.systems, a.system, a.comparisons))
+
+
+@register("7.12", "Tidal binding ratio (E_kin + E_tid) / |E_grav| (spherical, eq. 7.4): "
+          "{what} (red){cmp}.")
+def _f7_12(inp):
+    a = _assoc(inp)
+    return a.out(ch7.fig_7_12(a.systems, a.system, a.comparisons))
+
+
 # ---------------------------------------------------------------- key numbers
 def key_numbers(result: PipelineResult) -> dict:
     """The gallery's table of key numbers (clusters, masses, mergers, age spreads)."""
@@ -403,10 +530,22 @@ def key_numbers(result: PipelineResult) -> dict:
                     f"{np.nanmin(spread):.3g} - {np.nanmax(spread):.3g}"
     for kind, n in events["kind"].value_counts().items():
         key[f"events: {kind}"] = int(n)
+    if result.has("associations", "choice"):
+        row = result.table("associations", "choice").iloc[0]
+        key["associations flagged"] = int(row["n_candidates"])
+        label = "association shown (chapter 7)" if bool(row["flagged"]) else \
+            "system shown in chapter 7 (not flagged)"
+        key[label] = (f"traced cluster {int(row['system'])}, {int(row['n_members'])} sinks"
+                      + (f", maximum compactness at {row['t_min']:.3g} Myr"
+                         if np.isfinite(row["t_min"]) else ""))
     return key
 
 
 # ---------------------------------------------------------------- drawing
+def _capital(text):
+    return text[:1].upper() + text[1:]
+
+
 def draw_figures(result, config=None, source=None, *, numbers=None, progress=False) -> dict:
     """Draw every registered figure the stored tables support; write the gallery.
 
@@ -445,10 +584,15 @@ def draw_figures(result, config=None, source=None, *, numbers=None, progress=Fal
     entries, skipped = [], []
     for spec in specs:
         inp.reset()
+        caption = spec.caption
         try:
             fig = spec.draw(inp)
+            if isinstance(fig, tuple):
+                fig, fields = fig
+                caption = _capital(caption.format(**fields))
         except MissingInput as exc:
-            skipped.append({"number": spec.number, "caption": spec.caption,
+            skipped.append({"number": spec.number,
+                            "caption": _capital(spec.caption.format(**CAPTION_FIELDS)),
                             "reason": str(exc.args[0] if exc.args else exc)})
             bar.update(1, f"{spec.number} skipped")
             continue
@@ -457,7 +601,7 @@ def draw_figures(result, config=None, source=None, *, numbers=None, progress=Fal
         save_figure(fig, path, dict(prov, figure=spec.number, inputs=sorted(set(inp.used)),
                                     stage_keys={st: os.path.basename(
                                         result.folders.get(st, "")) for st in stages}))
-        entries.append({"number": spec.number, "caption": spec.caption, "path": path})
+        entries.append({"number": spec.number, "caption": caption, "path": path})
         bar.update(1, spec.number)
     key = key_numbers(result)
     gallery = write_gallery(out, entries, key, skipped=skipped)

@@ -38,7 +38,7 @@ import os
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 import pandas as pd
@@ -53,12 +53,12 @@ STAGE_VERSIONS = {"series": 1, "history": 1, "clusters": 2, "trace": 1,
                   "potential_change": 1, "totals": 1, "sink_table": 1,
                   "cluster_table": 1, "cluster_reservoirs": 1, "reservoirs": 1,
                   "presink": 1, "timescales": 1, "density_mass": 1, "figure_data": 1,
-                  "maps": 1, "map": 1}
+                  "maps": 1, "map": 1, "associations": 1}
 
-#: The chapter 4-6 table stages, in the order they run.
+#: The chapter 4-7 table stages, in the order they run.
 TABLE_STAGES = ("potential_change", "totals", "sink_table", "cluster_table",
                 "cluster_reservoirs", "reservoirs", "presink", "timescales",
-                "density_mass", "figure_data", "maps")
+                "density_mass", "figure_data", "maps", "associations")
 
 #: Every stage, in order.
 ALL_STAGES = ("series", "history", "clusters", "trace") + TABLE_STAGES
@@ -803,9 +803,14 @@ class Pipeline:
         from . import tables as tb
         tc = self.config["tables"]
         params = {k: tc[k] for k in ("gas_radius", "iso_densities", "iso_potentials",
-                                     "n_reference_clusters")}
+                                     "n_reference_clusters", "clump_relation")}
         inputs = (self.keys["sink_table"], self.keys["cluster_table"],
                   self.keys.get("cluster_reservoirs"))
+
+        if len(tc["clump_relation"]) not in (0, 2):
+            from .config import ConfigError
+            raise ConfigError(f"tables.clump_relation = {tc['clump_relation']}: expected "
+                              "[log10 M at 1 pc, slope] or [] (no line)")
 
         def compute(folder):
             sinks = self._load("sink_table", "sinks")
@@ -818,7 +823,8 @@ class Pipeline:
                 save_table(df, os.path.join(folder, f"{name}.h5"))
             save("sinks_6_7", tb.sink_density_epochs(sinks, clusters))
             save("mass_radius_reference", tb.mass_radius_reference(
-                clusters, tc["iso_densities"], tc["iso_potentials"]))
+                clusters, tc["iso_densities"], tc["iso_potentials"],
+                clumps=tc["clump_relation"] or None))
             bar.update(1, "6.7, 6.11")
             no_final = "no traced cluster at the last snapshot"
             if len(final):
@@ -937,6 +943,79 @@ class Pipeline:
                           {"maps": rel, "skipped": skipped})
         return {"maps": sorted(done), "skipped": skipped}
 
+    # -- chapter 7 ---------------------------------------------------------
+    def _trace_result(self, cluster_folders):
+        """The in-memory `TraceResult` of the trace stage (deterministic: traced
+        again from the cached per-snapshot clusters, which takes well under a
+        second, rather than rebuilt from its stored tables)."""
+        if "trace_result" not in self._memo:
+            from clustertrace.tracing import trace_labels
+            tcfg = self.config["tracing"]
+            steps = [load_table(os.path.join(f, "sinks.h5")) for f in cluster_folders]
+            self._memo["trace_result"] = trace_labels(
+                steps, direction=tcfg["direction"], smooth_window=tcfg["window"],
+                major_fraction=tcfg["major_fraction"])
+        return self._memo["trace_result"]
+
+    def stage_associations(self, cluster_folders):
+        """Chapter 7: diagnostics of every traced cluster, the association
+        detector, and the system (with its comparisons) the figures show.
+
+        Tables: ``systems``, ``members``, ``final_sinks`` (`system_diagnostics`),
+        ``evidence``, ``comparisons`` (`detect_associations`), ``choice`` (one
+        row: the system drawn, whether it is flagged, its time of maximum
+        compactness and its comparisons) and ``maps`` (`system_map_table` at
+        the first snapshot, maximum compactness and the last snapshot).
+        """
+        from clustertrace.associations import DetectorParameters, detect_associations
+        from clustertrace.diagnostics import (system_diagnostics, system_map_table,
+                                              traced_systems)
+        from .tables import association_choice
+        ac = self.config["associations"]
+        det_keys = [f.name for f in fields(DetectorParameters)]
+
+        def compute(folder):
+            trace = self._trace_result(cluster_folders)
+            systems = traced_systems(trace, membership=ac["membership"], min_members=3)
+            if not systems:
+                return {"skipped": "no traced cluster with three or more sinks"}
+            user = int(ac["system"])
+            if user >= 0 and user not in systems:
+                from .config import ConfigError
+                raise ConfigError(f"associations.system = {user}: not a traced cluster with "
+                                  f"three or more sinks (traced: {sorted(systems)})")
+            hist = self.history() if self._has_history() else None
+            view = self.view()
+            bar = self._bar("chapter 7 diagnostics", len(view))
+            diag = system_diagnostics(ProgressSeries(view, bar), systems, history=hist,
+                                      external_gas=bool(ac["external_gas"]) and
+                                      hist is not None, method=ac["gravity"])
+            params = DetectorParameters(**{k: ac[k] for k in det_keys})
+            comps = [int(c) for c in ac["comparisons"]]
+            det = detect_associations(
+                diag, trace, parameters=params,
+                systems=None if user < 0 else [user],
+                comparisons={user: comps} if user >= 0 and comps else None)
+            choice = association_choice(det, diag, user if user >= 0 else None)
+            row = choice.iloc[0]
+            chosen = [int(row["system"])] + [int(c) for c in str(row["comparisons"]).split()]
+            n = len(view)
+            k_min = int(row["snapshot_min"]) if row["snapshot_min"] >= 0 else n - 1
+            maps = system_map_table(view, {c: diag.member_sets[c] for c in chosen
+                                           if c in diag.member_sets},
+                                    sorted({0, k_min, n - 1}), history=hist,
+                                    background=int(ac["map_background"]))
+            for name, df in (("systems", diag.systems), ("members", diag.members),
+                             ("final_sinks", diag.final_sinks), ("evidence", det.evidence),
+                             ("comparisons", det.comparisons), ("choice", choice),
+                             ("maps", maps)):
+                save_table(_int_ids(df), os.path.join(folder, f"{name}.h5"))
+            return {"systems": len(systems), "candidates": int(len(det.candidates)),
+                    "system": int(row["system"]), "flagged": bool(row["flagged"])}
+        keys = [os.path.basename(f) for f in cluster_folders]
+        return self._cached("associations", (ac, self.config["tracing"], keys,
+                                             self.keys["history"]), compute)
+
     # -- run ---------------------------------------------------------------
     def run(self, stages=ALL_STAGES):
         """Run the named stages in order and return a `PipelineResult`.
@@ -970,7 +1049,8 @@ class Pipeline:
                  "reservoirs": self.stage_reservoirs, "presink": self.stage_presink,
                  "timescales": self.stage_timescales,
                  "density_mass": self.stage_density_mass,
-                 "figure_data": self.stage_figure_data, "maps": self.stage_maps}
+                 "figure_data": self.stage_figure_data, "maps": self.stage_maps,
+                 "associations": lambda: self.stage_associations(folders)}
         for name in TABLE_STAGES:
             if name in want:
                 steps[name]()
@@ -990,7 +1070,8 @@ _NEEDS = {"history": (), "clusters": ("history",), "trace": ("clusters",),
           "presink": ("history",), "timescales": ("history",),
           "density_mass": ("history",),
           "figure_data": ("sink_table", "cluster_table", "cluster_reservoirs"),
-          "maps": ("history", "cluster_table")}
+          "maps": ("history", "cluster_table"),
+          "associations": ("history", "trace")}
 
 
 def _with_dependencies(stages):
@@ -1007,6 +1088,18 @@ def _with_dependencies(stages):
     for s in stages:
         add(s)
     return want
+
+
+def _int_ids(df, columns=("system", "comparison", "duplicate_of", "host_cluster")):
+    """Traced-cluster id columns as int64 (None / NaN -> -1), so that they are
+    stored as numbers, not as the text HDF5 gets for object columns."""
+    out = df.copy()
+    out.attrs = dict(df.attrs)
+    for c in columns:
+        if c in out.columns and out[c].dtype == object:
+            out[c] = np.array([-1 if v is None or (isinstance(v, float) and not v == v)
+                               else int(v) for v in out[c]], np.int64)
+    return out
 
 
 def _softening(text):

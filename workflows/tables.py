@@ -30,6 +30,7 @@ from clustertrace.history import _release
 from clustertrace.maps import gas_scatter_table, snapshot_map
 from clustertrace.properties import (accretion_distance_table, centre_of_mass,
                                      density_profile, iso_density_mass,
+                                     clump_relation_mass,
                                      iso_potential_mass, lagrangian_radius,
                                      velocity_distance)
 from clustertrace.snapshot import Snapshot
@@ -200,14 +201,21 @@ def density_profiles(sinks, clusters, final, members):
 
 
 # ---------------------------------------------------------------- Fig. 6.11
-def mass_radius_reference(clusters, iso_densities, iso_potentials, n=50):
+def mass_radius_reference(clusters, iso_densities, iso_potentials, n=50, clumps=None):
     """Fig. 6.11 reference lines over the clusters' range of 2 x half-mass radius.
+
+    Parameters
+    ----------
+    clumps : (float, float), optional
+        Coefficients of the clump relation (`clustertrace.properties.
+        clump_relation_mass`), drawn at R_eff = R / 2; None: not drawn.
 
     Returns
     -------
     DataFrame
-        ``kind`` ("density" [Msun pc^-3] / "potential" [cm^2 s^-2]), ``value``,
-        ``R`` [pc] (= 2 x half-mass radius), ``M`` [Msun].
+        ``kind`` ("density" [Msun pc^-3] / "potential" [cm^2 s^-2] / "clumps"
+        [value: the slope]), ``value``, ``R`` [pc] (= 2 x half-mass radius),
+        ``M`` [Msun].
     """
     r2 = 2.0 * clusters["hmr_sinks"].to_numpy(float) if len(clusters) else np.zeros(0)
     r2 = r2[np.isfinite(r2) & (r2 > 0)]
@@ -217,6 +225,9 @@ def mass_radius_reference(clusters, iso_densities, iso_potentials, n=50):
                           "M": iso_density_mass(R, d)}) for d in iso_densities]
     rows += [pd.DataFrame({"kind": "potential", "value": float(p), "R": R,
                            "M": iso_potential_mass(R, p)}) for p in iso_potentials]
+    if clumps is not None:
+        rows.append(pd.DataFrame({"kind": "clumps", "value": float(clumps[1]), "R": R,
+                                  "M": clump_relation_mass(R / 2.0, clumps)}))
     out = pd.concat(rows, ignore_index=True) if rows else \
         pd.DataFrame(columns=["kind", "value", "R", "M"])
     return _units(out, {"R": "pc", "M": "Msun"})
@@ -562,3 +573,40 @@ def sink_radii(snap):
     return r_acc, r_in
 
 
+
+
+# --------------------------------------------------------------------------
+# chapter 7
+# --------------------------------------------------------------------------
+def association_choice(detection, diagnostics, system=None):
+    """The one-row ``choice`` table of the associations stage.
+
+    Parameters
+    ----------
+    detection : AssociationResult
+    diagnostics : SystemDiagnostics
+    system : int, optional
+        A traced cluster named by the user (default the detector's choice,
+        `clustertrace.associations.chosen_system`).
+
+    Returns
+    -------
+    DataFrame
+        ``system, flagged, snapshot_min`` (-1 if undefined), ``t_min`` [Myr]
+        (NaN if undefined), ``n_members``, ``n_candidates``, ``comparisons``
+        (space-separated traced cluster ids, nearest first), ``reason`` (why
+        the system is not flagged, "" if it is).
+    """
+    from clustertrace.associations import chosen_system
+    name, flagged, ev = chosen_system(detection.evidence, system)
+    comps = [int(c) for c in detection.comparisons_of(name)
+             if c in diagnostics.member_sets]
+    snap = ev["snapshot_min"] if ev is not None else np.nan
+    return pd.DataFrame({
+        "system": [int(name)], "flagged": [bool(flagged)],
+        "snapshot_min": [int(snap) if np.isfinite(snap) else -1],
+        "t_min": [float(ev["t_min"]) if ev is not None else np.nan],
+        "n_members": [int(len(diagnostics.member_sets[name]))],
+        "n_candidates": [int(len(detection.candidates))],
+        "comparisons": [" ".join(str(c) for c in comps)],
+        "reason": ["" if flagged or ev is None else str(ev["reason"])]})

@@ -80,6 +80,10 @@ def summary_lines(result, figs, seconds):
         lines.append(f"[trace] most massive final cluster: "
                      f"{k['most massive final cluster: sink mass [Msun]']} Msun in "
                      f"{k['most massive final cluster: members']} sinks")
+    if "associations flagged" in k:
+        shown = next((v for n, v in k.items() if "chapter 7" in n), "-")
+        lines.append(f"[trace] associations flagged: {k['associations flagged']}; "
+                     f"chapter 7 shows {shown}")
     lines.append(f"[trace] stages computed: {comp} ({recomputed} recomputed)")
     lines.append(f"[trace] figures: {len(figs['figures'])} drawn, "
                  f"{len(figs['skipped'])} skipped")
