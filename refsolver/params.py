@@ -189,6 +189,14 @@ class SinkParams:
     dt_radius : float
         Gas within ``dt_radius * r_out`` of a sink is timestep-limited by it
         [1, multiple of r_out].
+    override_factor : float
+        A candidate denser than ``override_factor * rho_crit`` becomes a sink
+        without the activity, minimum-mass and energy tests, from the active
+        gas within r_out [1]; 0 (default) switches this off.  Phantom's
+        ``f_crit_override``: it stops a knot of a few particles that fails
+        the tests (too light, or its neighbours never all on the same step)
+        from collapsing without bound and stalling the run with ever
+        shorter steps.
     """
 
     enabled: bool = False
@@ -200,6 +208,7 @@ class SinkParams:
     creation_frame: str = "com"
     dt_eta: float = 0.1
     dt_radius: float = 4.0
+    override_factor: float = 0.0
 
 
 @dataclass

@@ -662,6 +662,7 @@ class SinkModule:
             sink = self._test_clump(state, derivs, i, members, active)
             if sink is None:
                 continue
+            members = sink.pop("members", members)
             taken[members] = True
             new_pos.append(sink["pos"])
             out.append((members, sink))
@@ -675,6 +676,8 @@ class SinkModule:
 
     def _test_clump(self, state, derivs, i, members, active):
         p = self.params
+        if p.override_factor > 0 and derivs.rho[i] > p.override_factor * p.rho_crit:
+            return self._override(state, i, members, active)
         if active is not None and not active[members].all():
             self._reject(state, i, "inactive")
             return None
@@ -697,14 +700,16 @@ class SinkModule:
             if fail:
                 self._reject(state, i, reason, en)
                 return None
-        x, v = state.pos[members], state.vel[members]
-        X = x[ci] + (mass[:, None] * (x - x[ci])).sum(0) / mtot
-        V = v[ci] + (mass[:, None] * (v - v[ci])).sum(0) / mtot
-        spin = (mass[:, None] * np.cross(x - X, v - V)).sum(0)
-        return {"id": int(state.id[i]), "mass": mtot, "pos": X, "vel": V, "spin": spin,
-                "energies": en}
+        return dict(_new_sink(state, i, members), energies=en)
 
     # -- records --------------------------------------------------------------
+    def _override(self, state, i, members, active):
+        """A sink from the active gas within r_out, no tests (``override_factor``)."""
+        if active is not None:
+            members = members[active[members]]
+        self.stats["override"] += 1
+        return dict(_new_sink(state, i, members), energies=None, members=members)
+
     def _record_accretion(self, state, gi, si, t):
         if self.record is None:
             return
@@ -748,6 +753,20 @@ class _RecorderAdapter:
             raise ValueError(f"unknown record kind {kind!r}")
 
 
+def _new_sink(state, i, members):
+    """Mass, centre of mass, velocity and spin of the gas ``members`` (sorted
+    indices, candidate ``i`` among them), relative to the candidate for
+    round-off; the sink's id is the candidate's."""
+    mass = state.mass[members]
+    mtot = float(mass.sum())
+    ci = int(np.searchsorted(members, i))
+    x, v = state.pos[members], state.vel[members]
+    X = x[ci] + (mass[:, None] * (x - x[ci])).sum(0) / mtot
+    V = v[ci] + (mass[:, None] * (v - v[ci])).sum(0) / mtot
+    spin = (mass[:, None] * np.cross(x - X, v - V)).sum(0)
+    return {"id": int(state.id[i]), "mass": mtot, "pos": X, "vel": V, "spin": spin}
+
+
 def _validate(p):
     if p.creation_frame not in _FRAMES:
         raise ParameterError(f"sinks.creation_frame must be one of {_FRAMES}, "
@@ -758,7 +777,7 @@ def _validate(p):
     if p.r_in > p.r_out:
         raise ParameterError(f"sinks.r_in ({p.r_in} pc) must not exceed sinks.r_out "
                              f"({p.r_out} pc)")
-    for name in ("r_crit", "rho_crit", "min_mass"):
+    for name in ("r_crit", "rho_crit", "min_mass", "override_factor"):
         if not getattr(p, name) >= 0:
             raise ParameterError(f"sinks.{name} must be >= 0, got {getattr(p, name)!r}")
 

@@ -31,7 +31,7 @@ equilibrium curve u_eq(rho) at each particle's SPH density, which makes the
 gas two-phase (warm ~5000-7500 K at n < 1 cm^-3, cold 20-100 K at
 n > 30 cm^-3); a correlated (k^-4) Gaussian turbulent velocity field on top.
 
-Scaling (docs/sinks.md, "The spiral-arm problem" and "The demo run"): the
+Scaling (docs/default-problem.md): the
 region has ``density`` times the thesis region's mean density (1.71e6 Msun
 in 250 pc; default 8, a cloud complex of the arm rather than an average
 patch) at a smaller mass (default 3.2e4 Msun, so 250 pc (M / 1.71e6 Msun /
@@ -75,12 +75,13 @@ THESIS_REGION_SIZE = 250.0
 KMS = float((1.0 * u.km / u.s).to_value(u.pc / u.Myr))   # pc/Myr per km/s
 
 #: Default options of `make_spiral` (see its docstring for the meaning): the
-#: demo run, tuned for 2 cores (docs/sinks.md, "The demo run").
+#: demo run, tuned for 2 cores (docs/default-problem.md).
 DEFAULTS = dict(
-    n=16000, mass=3.2e4, particle_mass=None, density=8.0, R0=8000.0, thickness=0.4,
+    n=56000, mass=1.12e5, particle_mass=None, density=8.0, R0=8000.0, thickness=0.4,
     y_shock=-0.05, f_pre=0.2, sigma_pre=1.5, sigma_post=2.5, rho_max=1.0,
     density_slope=11.0 / 3.0, v_turb=1.0, velocity_slope=4.0, shock_speed=None,
-    cells=128, t_end=2.0, dt_out=0.05, n_members=32, jeans_ratio=1.5,
+    cells=128, t_end=1.7, dt_out=0.05, n_members=32, jeans_ratio=1.5,
+    override_factor=1000.0,
 )
 #: The options of the thesis-like configuration that differ from `DEFAULTS`
 #: (`make_spiral_thesis`): the thesis region's mean density, turbulence, 70
@@ -275,7 +276,7 @@ def _lognormal_density(g, pre, cell, masses, sigmas, rho_max):
             capped = r >= rho_max
             r = np.minimum(r, rho_max)
             free = mass - rho_max * capped.sum() * dv
-            if free <= 0:
+            if free <= 0 or capped.all():
                 raise ParameterError("rho_max too low for the phase's mass")
             s = free / (r[~capped].sum() * dv)
             if abs(s - 1.0) < 1e-12:
@@ -310,14 +311,14 @@ def make_spiral(n=None, seed=1, **options):
     Parameters
     ----------
     n : int, optional
-        Gas particles (default 16000).  The region mass stays ``mass``; the
+        Gas particles (default 56000).  The region mass stays ``mass``; the
         particle mass is mass / n and the sink parameters follow it.
     seed : int
         Seed of every random number (positions, density and velocity fields).
     **options
         Keys of `DEFAULTS` (defaults in brackets):
 
-        ``mass`` [Msun] region gas mass (3.2e4); ``particle_mass`` [Msun]: if
+        ``mass`` [Msun] region gas mass (1.12e5); ``particle_mass`` [Msun]: if
         given, fixes the particle mass instead (then mass = n m, or
         n = mass / m when n is None); ``density`` mean density / the thesis
         region's (8); ``R0`` [pc] galactocentric radius of the patch (8000);
@@ -330,9 +331,11 @@ def make_spiral(n=None, seed=1, **options):
         ``v_turb`` [km/s] 1-D turbulent dispersion (1); ``shock_speed``
         [km/s] normal velocity jump (default derived from the potential,
         20.5); ``cells`` grid cells along the side (128); ``t_end``,
-        ``dt_out`` [Myr] (2, 0.05); ``n_members`` particles of a new sink at
+        ``dt_out`` [Myr] (1.7, 0.05); ``n_members`` particles of a new sink at
         least and kernel neighbours (hfact from it; 32); ``jeans_ratio``
-        M_J(rho_crit) / (n_members m) (1.5; None: the thesis run's 2.48).
+        M_J(rho_crit) / (n_members m) (1.5; None: the thesis run's 2.48);
+        ``override_factor`` sinks form without the tests above this many
+        times rho_crit (1000; `SinkParams.override_factor`, 0: never).
 
     Returns
     -------
@@ -385,9 +388,16 @@ def make_spiral(n=None, seed=1, **options):
 
     # density: log-normal field, sampled with equal-mass particles
     g = gaussian_field(shape, cell, o["density_slope"], rng)
-    rho_grid = _lognormal_density(g, pre, cell, (o["f_pre"] * mass, (1 - o["f_pre"]) * mass),
-                                  (o["sigma_pre"], o["sigma_post"]),
-                                  o["rho_max"] * sinks["rho_crit"])
+    try:
+        rho_grid = _lognormal_density(g, pre, cell,
+                                      (o["f_pre"] * mass, (1 - o["f_pre"]) * mass),
+                                      (o["sigma_pre"], o["sigma_post"]),
+                                      o["rho_max"] * sinks["rho_crit"])
+    except ParameterError as exc:
+        raise ParameterError(
+            f"make_spiral: {exc} (n = {n}, particle mass {m:.3g} Msun: the density cap "
+            f"rho_max x rho_crit falls with the particle mass; use more particles, a "
+            f"smaller mass= or particle_mass=)") from None
     pos = _sample_cells(rho_grid, cell, n, rng, lo)
     is_pre = pos[:, 1] < y_shock
 
@@ -411,6 +421,7 @@ def make_spiral(n=None, seed=1, **options):
 
     for key in ("rho_crit", "r_in", "r_out", "r_crit", "min_mass"):
         setattr(params.sinks, key, sinks[key])
+    params.sinks.override_factor = float(o["override_factor"])
     params.gravity.sink_softening = sinks["r_in"]
     pk = geo["potential_kwargs"]
     params.extpot.enabled = True

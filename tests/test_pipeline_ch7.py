@@ -10,7 +10,7 @@ the gallery must show Figs. 7.1-7.12 with L named in their captions.
 """
 import contextlib
 import io
-import os
+import shutil
 
 import numpy as np
 import pandas as pd
@@ -98,15 +98,21 @@ def test_gallery_shows_chapter_7(run):
 
 
 def test_user_named_system(run, tmp_path):
-    """--set associations.system=N shows that traced cluster, not flagged."""
+    """--set associations.system=N shows that traced cluster, not flagged; on a
+    copy of the run's cache only the associations stage is recomputed."""
     res = run["result"]
     choice = res.table("associations", "choice").iloc[0]
     other = int(choice["comparisons"].split()[0])
     out = tmp_path / "named"
-    series = os.path.dirname(res.source) if not os.path.isdir(res.source) else res.source
-    with contextlib.redirect_stdout(io.StringIO()):
-        assert main(["trace", series, "--out", str(out), "--quiet",
+    shutil.copytree(run["out"], out)
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        assert main(["trace", res.source, "--out", str(out), "--quiet",
                      "--set", f"associations.system={other}"]) == 0
-    named = PipelineResult.from_dir(str(out)).table("associations", "choice").iloc[0]
-    assert int(named["system"]) == other and not bool(named["flagged"])
-    assert "tides dominate only 0 Myr" in named["reason"]
+    named = PipelineResult.from_dir(str(out))
+    row = named.table("associations", "choice").iloc[0]
+    assert int(row["system"]) == other and not bool(row["flagged"])
+    assert "tides dominate only 0 Myr" in row["reason"]
+    assert {s for s, n in named.computed.items() if n and s != "seconds"} == \
+        {"associations"}
+    assert f"chapter 7 shows traced cluster {other}" in buf.getvalue()

@@ -179,6 +179,35 @@ def test_clump_that_must_not_form_a_sink(rng, case, reason):
         assert en.div_a > 0 and en.e_total < 0
 
 
+def test_override_forms_a_sink_from_a_knot_that_fails_the_tests(rng):
+    """A hot, light knot (alpha > 0.5, below min_mass, one neighbour inactive)
+    far above override_factor x rho_crit becomes a sink of its active gas; with
+    the override off (0, the default) or below the factor it does not."""
+    st = clump_state(rng, u=0.8 * 2.134 / (200 * 0.05))        # alpha ~ 0.8
+    d = derivs_for(st)
+    active = np.ones(st.n_gas, dtype=bool)
+    lazy = np.argmin(d.rho[:200])
+    active[lazy] = False
+    rho_max = d.rho.max()
+    for factor, formed in ((0.0, False), (2.0 * rho_max / 100.0, False),
+                           (0.5 * rho_max / 100.0, True)):
+        s = st.copy()
+        m0, p0, L0 = totals(s)
+        mod = SinkModule(sink_params(min_mass=100.0, override_factor=factor), G)
+        report = mod(s, d, 1.0, active=active)
+        assert (report.n_created == 1) == formed
+        if not formed:
+            assert mod.stats["override"] == 0 and s.n_sinks == 0
+            continue
+        assert mod.stats["override"] == 1
+        # every active clump particle went in, the inactive one stayed
+        assert s.n_gas == st.n_gas - 199 and st.id[lazy] in s.id
+        np.testing.assert_allclose(s.sink_mass, [199 * 0.05], rtol=1e-14)
+        m1, p1, L1 = totals(s)
+        assert m1 == pytest.approx(m0, rel=1e-14)
+        assert rel(p1, p0) < 1e-13 and rel(L1, L0) < 1e-12
+
+
 def test_no_candidate_below_rho_crit(rng):
     st = clump_state(rng)
     d = derivs_for(st)

@@ -23,18 +23,19 @@ def test_default_problem_mass_ids_params(default):
     p = default
     st, info = p.state, p.info
     assert p.name == "spiral" and "spiral" in p.description.lower()
-    assert st.n_gas == 16000 and st.t == 0.0 and st.n_sinks == 0
-    assert st.mass.sum() == pytest.approx(3.2e4, rel=1e-12)
+    assert st.n_gas == 56000 and st.t == 0.0 and st.n_sinks == 0
+    assert st.mass.sum() == pytest.approx(1.12e5, rel=1e-12)
     assert np.all(st.mass == st.mass[0]) and st.mass[0] == pytest.approx(2.0, rel=1e-15)
-    np.testing.assert_array_equal(st.id, np.arange(1, 16001))
-    # the box: 8 x the thesis mean density, 250 pc (3.2e4 / 1.71e6 / 8)^(1/3) = 33.2 pc
-    assert info["side"] == pytest.approx(33.186, rel=1e-3)
+    np.testing.assert_array_equal(st.id, np.arange(1, 56001))
+    # the box: 8 x the thesis mean density, 250 pc (1.12e5 / 1.71e6 / 8)^(1/3) = 50.4 pc
+    assert info["side"] == pytest.approx(50.40, rel=1e-3)
     assert np.all(np.abs(st.pos) <= 0.5 * np.array(info["box"]) + 1e-9)
     prm = p.params
     assert prm.sinks.enabled and prm.cooling.enabled and prm.extpot.enabled
     assert prm.gravity.enabled and prm.hydro.gamma == pytest.approx(5 / 3)
     assert prm.output.seed == 1
-    assert prm.output.t_end == 2.0 and prm.output.dt_out == 0.05
+    assert prm.output.t_end == 1.7 and prm.output.dt_out == 0.05
+    assert prm.sinks.override_factor == 1000.0
     # 32 particles per sink and kernel; the thesis rule: 32 particles within
     # r_out at rho_crit; r_in = 0.4 r_out
     assert prm.hydro.hfact == pytest.approx(hfact_for_neighbours(32), rel=1e-12)
@@ -49,8 +50,8 @@ def test_default_problem_mass_ids_params(default):
 
 
 def test_seeded_and_deterministic():
-    a, b = make_spiral(n=4000, seed=3), make_spiral(n=4000, seed=3)
-    c = make_spiral(n=4000, seed=4)
+    a, b = make_spiral(n=4000, mass=8e3, seed=3), make_spiral(n=4000, mass=8e3, seed=3)
+    c = make_spiral(n=4000, mass=8e3, seed=4)
     for name in ("pos", "vel", "u", "h", "rho"):
         np.testing.assert_array_equal(getattr(a.state, name), getattr(b.state, name))
     assert not np.array_equal(a.state.pos, c.state.pos)
@@ -58,7 +59,7 @@ def test_seeded_and_deterministic():
 
 
 def test_velocity_field_from_the_potential_circular_speed():
-    p = make_spiral(n=4000, v_turb=0.0)
+    p = make_spiral(n=4000, mass=8e3, v_turb=0.0)
     st, geo = p.state, p.info["geometry"]
     X = st.pos + np.array(geo["X0"])
     R = np.hypot(X[:, 0], X[:, 1])
@@ -82,7 +83,7 @@ def test_velocity_field_from_the_potential_circular_speed():
 
 
 def test_arm_ridge_through_the_patch_centre():
-    p = make_spiral(n=4000)
+    p = make_spiral(n=4000, mass=8e3)
     pot = spiral_potential(p)
     assert pot.frame == "translating"
     assert np.degrees(pot.phase0) == pytest.approx(15.0, abs=1e-9)
@@ -107,7 +108,7 @@ def test_density_range_phases_and_jeans_mass(default):
     # run's first accreted gas also starts above its threshold, Fig. 5.3)
     w = st.mass / st.mass.sum()
     assert 1.0 < st.rho.max() / s.rho_crit < 5.0
-    assert info["density"]["rho_max_over_crit"] == pytest.approx(3.786, abs=0.005)
+    assert info["density"]["rho_max_over_crit"] == pytest.approx(4.136, abs=0.005)
     assert 0.1 < w[st.rho > s.rho_crit].sum() < 0.3
     assert w[st.rho > 0.25 * s.rho_crit].sum() > 0.5
     # u on the Koyama-Inutsuka equilibrium at each particle's SPH density
@@ -156,13 +157,16 @@ def test_sink_scaling_returns_the_thesis_values():
 
 def test_registry_builds_it():
     problems = pytest.importorskip("refsolver.problems")
-    p = problems.make_problem("spiral", 2000, seed=2)
+    p = problems.make_problem("spiral-arm", 2000, seed=2, mass=4e3)
     assert isinstance(p, problems.Problem) and p.name == "spiral" and p.n == 2000
-    np.testing.assert_array_equal(p.state.pos, make_spiral(2000, seed=2).state.pos)
+    np.testing.assert_array_equal(p.state.pos, make_spiral(2000, seed=2, mass=4e3).state.pos)
+    # too few particles for the default region mass: a clear error
+    with pytest.raises(ParameterError, match="particle mass 56 Msun"):
+        problems.make_problem("spiral", 2000)
 
 
 def test_options_and_errors():
-    p = make_spiral(particle_mass=4.0)
+    p = make_spiral(particle_mass=4.0, mass=3.2e4)
     assert p.state.n_gas == 8000 and p.state.mass[0] == 4.0
     p = make_spiral(n=3000, particle_mass=1.0)
     assert p.state.mass.sum() == pytest.approx(3000.0)

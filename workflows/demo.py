@@ -35,7 +35,7 @@ from .figures_stage import draw_figures
 from .pipeline import Pipeline
 
 #: The two demo runs: `refsolver.spiral.make_spiral` options (the full run is
-#: the problem's defaults; docs/sinks.md, "The demo run") and their folders.
+#: the problem's defaults; docs/default-problem.md) and their folders.
 #: The quick run keeps the particle mass (2 Msun), so the same sink scale.
 DEMO_RUNS = {
     "full": {"folder": "run", "options": {}},
