@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 from matplotlib.collections import LineCollection
+from matplotlib.ticker import FuncFormatter, NullFormatter
 
 from .style import new_figure
 
@@ -320,6 +321,14 @@ def fig_6_10(cluster_res):
     return fig
 
 
+def _label_2_5(value, _pos):
+    """Tick label of a log axis' minor tick at 2 or 5 x 10^k, else none."""
+    if not value > 0:
+        return ""
+    mant = value / 10.0 ** np.floor(np.log10(value))
+    return f"{value:g}" if round(mant) in (2, 5) and abs(mant - round(mant)) < 1e-6 else ""
+
+
 def fig_6_11(clusters, reference):
     """Fig. 6.11: cluster mass vs 2 x half-mass radius, all clusters all times,
     coloured by time, with iso-density and iso-potential lines and the clump
@@ -357,6 +366,9 @@ def fig_6_11(clusters, reference):
     ax.set_ylim(lo / 5, hi * 5)
     ax.set_xlabel(r"2 $\times$ half-mass radius [pc]")
     ax.set_ylabel(rf"cluster mass [{MSUN}]")
+    # minor labels only at 2 and 5 x 10^k (all of them collide over 1-2 decades)
+    ax.xaxis.set_minor_formatter(FuncFormatter(_label_2_5))
+    ax.yaxis.set_minor_formatter(NullFormatter())
     ax.legend(loc="lower right", fontsize=6)
     return fig
 

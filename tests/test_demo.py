@@ -108,3 +108,29 @@ def test_cached_rerun_recomputes_nothing(demo):
     assert set(rerun["stages_computed"].values()) == {0}, rerun["stages_computed"]
     assert rerun["figures"] == s["figures"]
     assert "reused" in stdout and "(0 recomputed)" in stdout
+
+
+def test_a_later_t_end_resumes_the_run(demo, tmp_path):
+    """``demo --quick --t-end 1.55`` on a copy of the run: one more snapshot is
+    simulated from the last one (the earlier ones are kept), and a user-given
+    finder.phi_bg is kept instead of the run's own choice."""
+    import shutil
+    out, _, s, _, _ = demo
+    copy = tmp_path / "out"
+    shutil.copytree(out / DEMO_RUNS["quick"]["folder"], copy / DEMO_RUNS["quick"]["folder"])
+    folder = copy / DEMO_RUNS["quick"]["folder"]
+    before = {p.name: p.stat().st_mtime_ns for p in folder.glob("*.h5")}
+    cmd = [sys.executable, "-m", "workflows.cli", "demo", "--quick", "--quiet",
+           "--out", str(copy), "--t-end", "1.55", "--set", "finder.phi_bg=-2e10"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stderr[-3000:]
+    ext = json.loads((copy / "demo.json").read_text())
+    assert ext["simulation"]["written"] == 1
+    assert ext["simulation"]["snapshots"] == s["simulation"]["snapshots"] + 1
+    after = {p.name: p.stat().st_mtime_ns for p in folder.glob("*.h5")}
+    assert all(after[name] == t for name, t in before.items())
+    series = ct.open_series(str(folder))
+    assert series.times[-1] == pytest.approx(1.55)
+    assert ext["finder_scaling"] == {"phi_bg": -2e10, "method": "user",
+                                     "thesis_phi_bg": -1e11,
+                                     "rule": "finder.phi_bg as given"}

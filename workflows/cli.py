@@ -31,8 +31,12 @@ def _cmd_info(args):
 
 
 def _cmd_demo(args):
+    from workflows.config import load_config
     from workflows.demo import run_demo
-    return run_demo(args.out, quick=args.quick)
+    cfg = load_config(args.config, args.set)
+    user_phi = any(x.split("=", 1)[0].strip() == "finder.phi_bg" for x in args.set)
+    return run_demo(args.out, quick=args.quick, t_end=args.t_end, config=cfg,
+                    progress=not args.quiet, phi_bg_from_run=not user_phi)
 
 
 def build_parser():
@@ -47,6 +51,13 @@ def build_parser():
     pd_ = sub.add_parser("demo", help="run the main job end to end")
     pd_.add_argument("--out", default="out", help="output folder (default: out)")
     pd_.add_argument("--quick", action="store_true", help="a smaller, faster run")
+    pd_.add_argument("--t-end", type=float, default=None,
+                     help="solver end time in Myr (default 1.7; 1.5 with --quick); a "
+                          "rerun with a later time resumes the run")
+    pd_.add_argument("--config", default=None, help="pipeline configuration (TOML)")
+    pd_.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                     help="override a pipeline setting (repeatable)")
+    pd_.add_argument("--quiet", action="store_true", help="no progress bars")
     pd_.set_defaults(func=_cmd_demo)
     from workflows.trace_cmd import add_parsers as add_trace_parsers
     add_trace_parsers(sub)

@@ -97,15 +97,25 @@ class SimSummary:
         return self.sinks[-1][2] if self.sinks else 0.0
 
 
-def demo_problem(quick=False):
+def demo_problem(quick=False, t_end=None):
     """The spiral-arm problem of the full (or ``quick``) demo run.
+
+    Parameters
+    ----------
+    quick : bool
+        The smaller run.
+    t_end : float, optional
+        End time [Myr] instead of the run's (a multiple of its dt_out, 0.05).
 
     Returns
     -------
     refsolver.problems.Problem
     """
     from refsolver.spiral import make_spiral
-    return make_spiral(**DEMO_RUNS["quick" if quick else "full"]["options"])
+    options = dict(DEMO_RUNS["quick" if quick else "full"]["options"])
+    if t_end is not None:
+        options["t_end"] = float(t_end)
+    return make_spiral(**options)
 
 
 def _comparable(params_dict):
@@ -301,7 +311,8 @@ def _deepest_rule(pos, mass, r_pot_out, epsilon) -> dict:
                     "scatter rise to read)"}
 
 
-def run_demo(out="out", *, quick=False, config=None, progress=True):
+def run_demo(out="out", *, quick=False, config=None, progress=True, t_end=None,
+             phi_bg_from_run=True):
     """Run the demo into ``out``; return 0 on success.
 
     Parameters
@@ -317,15 +328,25 @@ def run_demo(out="out", *, quick=False, config=None, progress=True):
         off the run.
     progress : bool
         Progress bars on stderr.
+    t_end : float, optional
+        Run the solver to this time [Myr] instead (a rerun with a later
+        t_end resumes from the last snapshot).
+    phi_bg_from_run : bool
+        Replace ``finder.phi_bg`` by `choose_phi_bg` of the run (default);
+        False keeps the configuration's value.
     """
     t0 = time.perf_counter()
     kind = "quick" if quick else "full"
     folder = os.path.join(out, DEMO_RUNS[kind]["folder"])
-    problem = demo_problem(quick)
+    problem = demo_problem(quick, t_end)
     print(f"[demo] {problem.description}")
     sim_sum = simulate(folder, problem, progress=progress)
     cfg = copy.deepcopy(config if config is not None else load_config())
-    cfg["finder"], scaling = scaled_finder(folder, cfg["finder"])
+    if phi_bg_from_run:
+        cfg["finder"], scaling = scaled_finder(folder, cfg["finder"])
+    else:
+        scaling = {"phi_bg": cfg["finder"]["phi_bg"], "method": "user",
+                   "thesis_phi_bg": THESIS_PHI_BG, "rule": "finder.phi_bg as given"}
     t1 = time.perf_counter()
     res = Pipeline(folder, out, cfg, progress=progress).run()
     fig = draw_figures(res, cfg, folder, progress=progress)
