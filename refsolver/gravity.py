@@ -229,10 +229,14 @@ def softening_correction(tree, vel, h, rho, omega, zeta, G, active=None):
     (K, 3) ndarray
         Correction acceleration at the targets [pc/Myr^2].
     """
-    rho = np.asarray(rho, dtype=float)
-    # zeta <= 0 analytically; clip round-off so the "pressure" is >= 0
-    p_eff = np.maximum(-0.5 * G * np.asarray(zeta, dtype=float) * rho * rho, 0.0)
-    zero = np.zeros(len(rho))
-    acc, _, _, _ = sph_forces(tree, None, vel, h, rho, omega, p_eff, zero, alpha=0.0,
-                              beta=0.0, active=active, beta_sig=0.0)
-    return -acc
+    zero = np.zeros(len(np.asarray(rho)))
+    acc, _, _, _ = sph_forces(tree, None, vel, h, rho, omega, zero, zero, alpha=0.0,
+                              beta=0.0, active=active, beta_sig=0.0,
+                              grav_coef=softening_coefficient(zeta, omega, G))
+    return acc
+
+
+def softening_coefficient(zeta, omega, G):
+    """G zeta / (2 Omega), the per-particle factor of the softening correction
+    [pc^5 Msun^-1 Myr^-2] (``grav_coef`` of `refsolver.hydro.sph_forces`)."""
+    return 0.5 * G * np.asarray(zeta, dtype=float) / np.asarray(omega, dtype=float)

@@ -23,7 +23,7 @@ EOS_NAMES = ("adiabatic", "isothermal")
 
 
 def sph_forces(tree_or_positions, masses, vel, h, rho, omega, pressure, cs, *,
-               alpha=1.0, beta=2.0, active=None, beta_sig=BETA_SIG):
+               alpha=1.0, beta=2.0, active=None, beta_sig=BETA_SIG, grav_coef=None):
     """SPH acceleration, du/dt, signal speed and div v.
 
     Sums run over all N particles j with r_ij < 2 max(h_i, h_j) (the pressure
@@ -57,11 +57,17 @@ def sph_forces(tree_or_positions, masses, vel, h, rho, omega, pressure, cs, *,
         Target particles: distinct indices or a boolean mask.  Default all.
     beta_sig : float
         Signal-speed coefficient [1] (>= 0), see `BETA_SIG`.
+    grav_coef : (N,) array_like, optional
+        G zeta / (2 Omega) of every particle [pc^5 Msun^-1 Myr^-2]: the
+        adaptive-softening correction of self-gravity (Price & Monaghan
+        2007; `refsolver.gravity.softening_correction`), summed in the same
+        pair loop as the pressure term and added to ``acc`` (not to du/dt).
 
     Returns
     -------
     acc : (K, 3) ndarray
-        Pressure + viscous acceleration [pc/Myr^2].
+        Pressure + viscous acceleration [pc/Myr^2] (+ the softening
+        correction with ``grav_coef``).
     dudt : (K,) ndarray
         du/dt [pc^2/Myr^3]: eq. 2.42 plus the viscous heating
         (1/2) sum_j m_j Pi_ij v_ij . grad W_bar.
@@ -102,6 +108,7 @@ def sph_forces(tree_or_positions, masses, vel, h, rho, omega, pressure, cs, *,
     v = as_f64("vel", vel, (n, 3))
     arrs = [as_f64(name, a, (n,)) for name, a in (("rho", rho), ("omega", omega),
                                                  ("pressure", pressure), ("cs", cs))]
+    ag = None if grav_coef is None else as_f64("grav_coef", grav_coef, (n,))
     idx = as_active("active", active, n)
     k = n if idx is None else idx.size
     if k == 0:
@@ -113,7 +120,8 @@ def sph_forces(tree_or_positions, masses, vel, h, rho, omega, pressure, cs, *,
     acc, dudt, vsig, divv = np.zeros((n, 3)), np.zeros(n), np.zeros(n), np.zeros(n)
     check("rs_sph_forces",
           lib.rs_sph_forces(tree._ptr, 0 if idx is None else idx.size, lptr(idx), dptr(v),
-                            dptr(hh), *(dptr(a) for a in arrs), float(alpha), float(beta),
+                            dptr(hh), *(dptr(a) for a in arrs),
+                            dptr(ag), float(alpha), float(beta),
                             float(beta_sig), dptr(acc), dptr(dudt), dptr(vsig), dptr(divv)))
     if idx is None:
         return acc, dudt, vsig, divv

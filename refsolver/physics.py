@@ -22,7 +22,7 @@ import time
 import numpy as np
 
 from ._lib import as_active
-from .gravity import direct_gravity, softening_correction, softening_zeta
+from .gravity import direct_gravity, softening_coefficient
 from .hydro import BETA_SIG, EOS_NAMES, equation_of_state, sph_forces
 from .params import ParameterError, SimParams
 from .sph import sph_density
@@ -259,19 +259,27 @@ class Physics:
             out["pressure"][idx], out["cs"][idx] = P, cs
             tm["eos"] = time.perf_counter() - t0
 
-            t0 = time.perf_counter()
             ext = (lambda a: a) if orig is None else (lambda a: np.concatenate((a, a[orig])))
             h_all = ext(h)
             tree.set_softening(h_all)
             targets = None if (gas_all and orig is None) else idx   # never the ghosts
+            coef = None
+            if gr.enabled and gr.grad_h_softening:
+                # Price & Monaghan (2007) zeta terms (softening = h(rho)): zeta
+                # came with the density, the correction force is summed in the
+                # hydro pair loop below
+                coef = ext(softening_coefficient(out["zeta"], out["omega"], gr.G))
+            t0 = time.perf_counter()
             if hy.enabled:
                 f = sph_forces(tree, None, ext(state.vel), h_all, ext(rho), ext(out["omega"]),
                                ext(out["pressure"]), ext(out["cs"]), alpha=hy.alpha,
-                               beta=hy.beta, active=targets, beta_sig=BETA_SIG)
+                               beta=hy.beta, active=targets, beta_sig=BETA_SIG,
+                               grav_coef=coef)
             else:   # pressure-less: only div v (zero P, cs and viscosity)
                 z = np.zeros(len(h_all))
                 f = sph_forces(tree, None, ext(state.vel), h_all, ext(rho), ext(out["omega"]),
-                               z, z, alpha=0.0, beta=0.0, active=targets, beta_sig=0.0)
+                               z, z, alpha=0.0, beta=0.0, active=targets, beta_sig=0.0,
+                               grav_coef=coef)
             acc, dudt, vsig, divv = f
             if hy.eos == "isothermal" or not hy.enabled:
                 dudt = np.zeros_like(dudt)
@@ -282,11 +290,6 @@ class Physics:
                 p_g, a_g = self._self_gravity(tree, pos, state.mass, h, idx, gas_all)
                 acc += a_g
                 phi += p_g
-                if gr.grad_h_softening:
-                    # Price & Monaghan (2007) zeta terms: softening = h(rho)
-                    out["zeta"][idx] = softening_zeta(tree, pos, state.mass, h, rho, idx)
-                    acc += softening_correction(tree, state.vel, h, rho, out["omega"],
-                                                out["zeta"], gr.G, active=targets)
                 tm["gravity"] = time.perf_counter() - t0
             out["acc"][idx], out["dudt"][idx] = acc, dudt
             out["vsig"][idx], out["divv"][idx] = vsig, divv
@@ -376,18 +379,21 @@ class Physics:
                 targets = idx
             tree = Tree(p_all, m_all)
             t1 = time.perf_counter()
-            r_a, h_a, o_a, _ = sph_density(p_all, m_all, hg_all, hfact=hy.hfact, tol=hy.h_tol,
-                                           tree=tree, active=targets)
+            zeta = self.params.gravity.enabled and self.params.gravity.grad_h_softening
+            res = sph_density(p_all, m_all, hg_all, hfact=hy.hfact, tol=hy.h_tol,
+                              tree=tree, active=targets, with_zeta=zeta)
             t_tree += t1 - t0
             t_dens += time.perf_counter() - t1
-            h[idx], rho[idx], out["omega"][idx] = h_a, r_a, o_a
+            h[idx], rho[idx], out["omega"][idx] = res[1], res[0], res[2]
+            if zeta:    # Price & Monaghan (2007) zeta, from the density's gather
+                out["zeta"][idx] = res[4]
             if self.box is None:
                 return tree, orig, t_tree, t_dens
             need = self._ghost_margins(pos, h, safety=1.0)
             d = np.minimum(pos, self.box - pos).min(axis=1)
             if not np.any((need > margin) & (d < need)):
                 return tree, orig, t_tree, t_dens
-            h_guess[idx] = h_a          # h outgrew the ghost layer: redo, wider
+            h_guess[idx] = res[1]       # h outgrew the ghost layer: redo, wider
 
     def _self_gravity(self, tree, pos, m, h, idx, gas_all):
         """Potential and acceleration of the gas on the active gas (softening h)."""

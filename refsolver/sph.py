@@ -20,7 +20,7 @@ _ENOCONV = int(lib.RS_ENOCONV)
 
 
 def sph_density(positions, masses, h_guess=None, *, hfact=HFACT, tol=1e-6, maxiter=100,
-                tree=None, active=None):
+                tree=None, active=None, with_zeta=False):
     """Grad-h SPH density, smoothing length and Omega of every (or each active) particle.
 
     Parameters
@@ -44,6 +44,8 @@ def sph_density(positions, masses, h_guess=None, *, hfact=HFACT, tol=1e-6, maxit
     active : array_like of int or (N,) array_like of bool, optional
         The particles to evaluate: distinct indices, or a boolean mask.
         Default all.  Neighbour sums always run over all N particles.
+    with_zeta : bool
+        Also return zeta (below).
 
     Returns
     -------
@@ -55,6 +57,12 @@ def sph_density(positions, masses, h_guess=None, *, hfact=HFACT, tol=1e-6, maxit
         Grad-h term Omega = 1 + h/(3 rho) sum_j m_j dW_ij/dh [dimensionless].
     nneigh : (K,) ndarray of int64
         Number of particles within 2h (self included).
+    zeta : (K,) ndarray
+        Only with ``with_zeta``: the softening-gradient term of
+        `refsolver.gravity.softening_zeta` [length^2] at the converged h and
+        rho (G not included), from the same
+        neighbour gather (one extra pass over the neighbours instead of a
+        second tree walk).
 
     K = N without ``active``; otherwise the arrays follow ``active`` (its
     index order, or ascending indices for a mask).
@@ -79,18 +87,21 @@ def sph_density(positions, masses, h_guess=None, *, hfact=HFACT, tol=1e-6, maxit
     idx = as_active("active", active, n)
     if idx is not None and idx.size == 0:
         e = np.empty(0)
-        return e, e.copy(), e.copy(), np.empty(0, dtype=np.int64)
+        out = (e, e.copy(), e.copy(), np.empty(0, dtype=np.int64))
+        return out + (e.copy(),) if with_zeta else out
     rho, h, omega = np.zeros(n), np.zeros(n), np.zeros(n)
     nn = np.zeros(n, dtype=np.int64)
+    zeta = np.zeros(n) if with_zeta else None
     st = lib.rs_sph_density(tree._ptr, 0 if idx is None else idx.size, lptr(idx), dptr(hg),
                             float(hfact), float(tol), int(maxiter),
-                            dptr(rho), dptr(h), dptr(omega), lptr(nn))
+                            dptr(rho), dptr(h), dptr(omega), lptr(nn), dptr(zeta))
     if st == _ENOCONV:
         raise _noconv()
     check("rs_sph_density", st)
+    out = (rho, h, omega, nn) + ((zeta,) if with_zeta else ())
     if idx is None:
-        return rho, h, omega, nn
-    return rho[idx], h[idx], omega[idx], nn[idx]
+        return out
+    return tuple(a[idx] for a in out)
 
 
 def _noconv():

@@ -264,11 +264,11 @@ def test_c_api_requires_tree_h(random_gas):
     out = np.zeros((len(x), 3))
     args = [dptr(np.ascontiguousarray(a)) for a in (v, h, rho, om, P, cs)]
     stale = refsolver.Tree(x, m, 0.5 * h)
-    st = lib.rs_sph_forces(stale._ptr, 0, ffi.NULL, *args, 1.0, 2.0, 3.0, dptr(out),
+    st = lib.rs_sph_forces(stale._ptr, 0, ffi.NULL, *args, ffi.NULL, 1.0, 2.0, 3.0, dptr(out),
                            ffi.NULL, ffi.NULL, ffi.NULL)
     assert st == lib.RS_EINVAL and np.all(out == 0)
     stale.set_softening(h)
-    st = lib.rs_sph_forces(stale._ptr, 0, ffi.NULL, *args, 1.0, 2.0, 3.0, dptr(out),
+    st = lib.rs_sph_forces(stale._ptr, 0, ffi.NULL, *args, ffi.NULL, 1.0, 2.0, 3.0, dptr(out),
                            ffi.NULL, ffi.NULL, ffi.NULL)
     assert st == 0
     np.testing.assert_allclose(out, sph_forces(x, m, v, h, rho, om, P, cs)[0], rtol=1e-14)

@@ -107,6 +107,40 @@ def test_subset_targets_match_full(blob):
     np.testing.assert_allclose(sub, full[idx], rtol=1e-14, atol=1e-16 * np.abs(full).max())
 
 
+def test_zeta_from_the_density_gather(blob):
+    """sph_density(with_zeta=True) gives softening_zeta at the converged h, rho,
+    for all particles and for a subset."""
+    x, v, m, h, rho, omega = blob
+    rho2, h2, om2, _, z = refsolver.sph_density(x, m, h, with_zeta=True)
+    tree = refsolver.Tree(x, m, h2)
+    np.testing.assert_allclose(z, softening_zeta(tree, x, m, h2, rho2), rtol=1e-13)
+    idx = np.arange(5, 300, 11)
+    sub = refsolver.sph_density(x, m, 1.02 * h2, with_zeta=True, active=idx)
+    hs, rs = h2.copy(), rho2.copy()
+    hs[idx], rs[idx] = sub[1], sub[0]           # the subset's own converged values
+    np.testing.assert_allclose(sub[4], softening_zeta(tree, x, m, hs, rs, idx),
+                               rtol=1e-13)
+
+
+def test_fused_with_the_hydro_forces(blob, rng):
+    """grav_coef folds the correction into the hydro pair loop: acceleration =
+    hydro + correction to round-off, du/dt, v_sig and div v unchanged."""
+    from refsolver.gravity import softening_coefficient
+    x, v, m, h, rho, omega = blob
+    tree = refsolver.Tree(x, m, h)
+    zeta = softening_zeta(tree, x, m, h, rho)
+    P = rng.uniform(0.5, 2.0, len(m)) * rho
+    cs = np.sqrt(P / rho)
+    hydro = refsolver.sph_forces(tree, None, v, h, rho, omega, P, cs)
+    fused = refsolver.sph_forces(tree, None, v, h, rho, omega, P, cs,
+                                 grav_coef=softening_coefficient(zeta, omega, G))
+    corr = softening_correction(tree, v, h, rho, omega, zeta, G)
+    scale = np.abs(hydro[0]).max() + np.abs(corr).max()
+    np.testing.assert_allclose(fused[0], hydro[0] + corr, rtol=0, atol=1e-13 * scale)
+    for a, b in zip(fused[1:], hydro[1:]):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_physics_adds_the_correction_to_self_gravity(blob):
     x, v, m, h, rho, omega = blob
     st = State(t=0.0, pos=x, vel=v, mass=m, u=0.0, h=h, id=np.arange(len(m)))

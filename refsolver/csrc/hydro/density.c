@@ -88,9 +88,34 @@ static int solve_h(const cands *c, const double *xi, double mi, double R, double
     return 2;
 }
 
+/* h^2 dphi/dh of the M4 softening (Price & Monaghan 2007, eq. A3). */
+static inline double dphidh_q(double q)
+{
+    double q2 = q * q;
+    if (q < 1.0) return 1.4 + q2 * (-2.0 + q2 * (1.5 - 0.6 * q));
+    if (q < 2.0) return 1.6 + q2 * (-4.0 + q * (4.0 + q * (-1.5 + 0.2 * q)));
+    return 0.0;
+}
+
+/* zeta_i = -h_i / (3 rho_i) h_i^-2 sum_{j != i, r < 2 h_i} m_j h^2 dphi/dh(q)
+ * over the candidates c (they cover 2 h_i around particle s). */
+static double zeta_of(const cands *c, long s, const double *xi, double hi, double rhoi)
+{
+    const double hinv = 1.0 / hi, h2 = 4.0 * hi * hi;
+    double sum = 0.0;
+    for (long k = 0; k < c->n; k++) {
+        if (c->ids.j[k] == s) continue;              /* no self term */
+        double dx = xi[0] - c->x[k], dy = xi[1] - c->y[k], dz = xi[2] - c->z[k];
+        double r2 = dx * dx + dy * dy + dz * dz;
+        if (r2 >= h2) continue;
+        sum += c->m[k] * dphidh_q(sqrt(r2) * hinv);
+    }
+    return -hi / (3.0 * rhoi) * sum * hinv * hinv;
+}
+
 int rs_sph_density(const rs_tree *t, long nt, const long *targets,
                    const double *h_guess, double hfact, double tol, int maxiter,
-                   double *rho, double *h, double *omega, long *nneigh)
+                   double *rho, double *h, double *omega, long *nneigh, double *zeta)
 {
     if (!t || !h_guess || !rho || !h || !omega || !nneigh) return RS_EINVAL;
     if (!(hfact > 0.0) || !(tol > 0.0) || maxiter < 1) return RS_EINVAL;
@@ -152,6 +177,7 @@ int rs_sph_density(const rs_tree *t, long nt, const long *targets,
                         noconv = 1;
                     }
                     rho[i] = r_; omega[i] = o_; nneigh[i] = k_;
+                    if (zeta) zeta[i] = zeta_of(&c, s, t->x + 3 * s, hi, r_);
                 }
                 np = keep;
                 if (R >= HUGE_VAL) break;             /* cannot happen: all are candidates */
@@ -168,15 +194,6 @@ int rs_sph_density(const rs_tree *t, long nt, const long *targets,
     free(mark);
     if (status != RS_OK) return status;
     return noconv ? RS_ENOCONV : RS_OK;
-}
-
-/* h^2 dphi/dh of the M4 softening (Price & Monaghan 2007, eq. A3). */
-static inline double dphidh_q(double q)
-{
-    double q2 = q * q;
-    if (q < 1.0) return 1.4 + q2 * (-2.0 + q2 * (1.5 - 0.6 * q));
-    if (q < 2.0) return 1.6 + q2 * (-4.0 + q * (4.0 + q * (-1.5 + 0.2 * q)));
-    return 0.0;
 }
 
 int rs_grav_zeta(const rs_tree *t, long nt, const long *targets, const double *h,
@@ -218,17 +235,7 @@ int rs_grav_zeta(const rs_tree *t, long nt, const long *targets, const double *h
             for (long s = nd->first; s < nd->first + nd->count; s++) {
                 if (mark && !mark[s]) continue;
                 long i = t->perm[s];
-                const double hi = h[i], hinv = 1.0 / hi, h2 = 4.0 * hi * hi;
-                const double *xi = t->x + 3 * s;
-                double sum = 0.0;
-                for (long k = 0; k < c.n; k++) {
-                    if (c.ids.j[k] == s) continue;              /* no self term */
-                    double dx = xi[0] - c.x[k], dy = xi[1] - c.y[k], dz = xi[2] - c.z[k];
-                    double r2 = dx * dx + dy * dy + dz * dz;
-                    if (r2 >= h2) continue;
-                    sum += c.m[k] * dphidh_q(sqrt(r2) * hinv);
-                }
-                zeta[i] = -hi / (3.0 * rho[i]) * sum * hinv * hinv;
+                zeta[i] = zeta_of(&c, s, t->x + 3 * s, h[i], rho[i]);
             }
         }
         free(c.x); free(c.y); free(c.z); free(c.m); free(c.ids.j);

@@ -30,7 +30,8 @@
 #endif
 
 /* Per-particle inputs in Morton order (read-only, shared by the threads). */
-enum { F_X, F_Y, F_Z, F_VX, F_VY, F_VZ, F_M, F_H, F_HINV, F_K4, F_A, F_C, F_RHO, NFIELD };
+enum { F_X, F_Y, F_Z, F_VX, F_VY, F_VZ, F_M, F_H, F_HINV, F_K4, F_A, F_AM, F_C, F_RHO,
+       NFIELD };
 
 typedef struct {
     double *f[NFIELD];  /* fields as the enum; positions and masses copied from the tree */
@@ -64,17 +65,21 @@ static void cands_free(cands *c) { for (int k = 0; k < NFIELD; k++) free(c->f[k]
 
 /* Check the inputs (every tree particle may be a neighbour) and copy them to
  * Morton order with the derived per-particle factors:
- *   A = P / (Omega rho^2) (eq. 2.23),  k4 = 1/(pi h^4) so dW/dr = f'(q) k4. */
+ *   A = P / (Omega rho^2) (eq. 2.23),  k4 = 1/(pi h^4) so dW/dr = f'(q) k4,
+ *   AM = A + agrav: the coefficient of the momentum equation, with the
+ *   gravitational softening correction folded in (agrav = G zeta / (2 Omega),
+ *   Price & Monaghan 2007; 0 when agrav is NULL).  The energy equation uses
+ *   A alone. */
 static int inputs_make(const rs_tree *t, const double *vel, const double *h,
                        const double *rho, const double *omega, const double *P,
-                       const double *cs, inputs *in)
+                       const double *cs, const double *agrav, inputs *in)
 {
     const long n = t->n;
     memset(in, 0, sizeof *in);
     for (long i = 0; i < n; i++) {
         if (!isfinite(vel[3 * i]) || !isfinite(vel[3 * i + 1]) || !isfinite(vel[3 * i + 2])
             || !isfinite(h[i]) || !isfinite(rho[i]) || !isfinite(omega[i])
-            || !isfinite(P[i]) || !isfinite(cs[i]))
+            || !isfinite(P[i]) || !isfinite(cs[i]) || (agrav && !isfinite(agrav[i])))
             return RS_ENONFINITE;
         if (!(h[i] > 0.0) || !(rho[i] > 0.0) || !(omega[i] > 0.0) || P[i] < 0.0 || cs[i] < 0.0)
             return RS_EINVAL;
@@ -95,6 +100,7 @@ static int inputs_make(const rs_tree *t, const double *vel, const double *h,
         in->f[F_HINV][s] = hinv;
         in->f[F_K4][s] = hinv * hinv * hinv * hinv / RS_PI;
         in->f[F_A][s] = P[i] / (omega[i] * rho[i] * rho[i]);
+        in->f[F_AM][s] = in->f[F_A][s] + (agrav ? agrav[i] : 0.0);
         in->f[F_C][s] = cs[i];
         in->f[F_RHO][s] = rho[i];
         in->orho[s] = omega[i] * rho[i];
@@ -155,12 +161,13 @@ static void eval_target(const cands *c, const inputs *in, long s, visc_par vp, l
     const double xi = in->f[F_X][s], yi = in->f[F_Y][s], zi = in->f[F_Z][s];
     const double vxi = in->f[F_VX][s], vyi = in->f[F_VY][s], vzi = in->f[F_VZ][s];
     const double hi = in->f[F_H][s], hinvi = in->f[F_HINV][s], k4i = in->f[F_K4][s];
-    const double ai = in->f[F_A][s], ci = in->f[F_C][s], rhoi = in->f[F_RHO][s];
+    const double ai = in->f[F_A][s], ami = in->f[F_AM][s];
+    const double ci = in->f[F_C][s], rhoi = in->f[F_RHO][s];
     const double alpha = vp.alpha, beta = vp.beta, bsig = vp.beta_sig;
     const double *X = c->f[F_X], *Y = c->f[F_Y], *Z = c->f[F_Z];
     const double *VX = c->f[F_VX], *VY = c->f[F_VY], *VZ = c->f[F_VZ];
     const double *M = c->f[F_M], *H = c->f[F_H], *HINV = c->f[F_HINV], *K4 = c->f[F_K4];
-    const double *A = c->f[F_A], *C = c->f[F_C], *RHO = c->f[F_RHO];
+    const double *AM = c->f[F_AM], *C = c->f[F_C], *RHO = c->f[F_RHO];
     long nn = 0;
     for (long k = 0; k < c->n; k++) {              /* pass 1: the kernel overlaps */
         double dx = xi - X[k], dy = yi - Y[k], dz = zi - Z[k];
@@ -186,7 +193,7 @@ static void eval_target(const cands *c, const inputs *in, long s, visc_par vp, l
         double cb = 0.5 * (ci + C[k]), rb = 0.5 * (rhoi + RHO[k]);
         double pij = (vdr < 0.0) ? (-alpha * cb * mu + beta * mu * mu) / rb : 0.0;
         double Fb = 0.5 * (Fi + Fj);                  /* grad W_bar: mean gradient */
-        double g = M[k] * ((ai * Fi + A[k] * Fj) + pij * Fb) * rinv;
+        double g = M[k] * ((ami * Fi + AM[k] * Fj) + pij * Fb) * rinv;
         ax -= g * dx; ay -= g * dy; az -= g * dz;     /* eq. 2.28 */
         double mvr = M[k] * vdr * rinv;
         S += mvr * Fi;                                /* sum m_j v_ij . grad W(h_i) */
@@ -204,7 +211,7 @@ static void eval_target(const cands *c, const inputs *in, long s, visc_par vp, l
 int rs_sph_forces(const rs_tree *t, long nt, const long *targets,
                   const double *vel, const double *h, const double *rho,
                   const double *omega, const double *pressure, const double *cs,
-                  double alpha, double beta, double beta_sig,
+                  const double *agrav, double alpha, double beta, double beta_sig,
                   double *acc, double *dudt, double *vsig, double *divv)
 {
     if (!t || !vel || !h || !rho || !omega || !pressure || !cs) return RS_EINVAL;
@@ -217,7 +224,7 @@ int rs_sph_forces(const rs_tree *t, long nt, const long *targets,
         if (nt == 0) { free(mark); return RS_OK; }
     }
     inputs in;
-    int status = inputs_make(t, vel, h, rho, omega, pressure, cs, &in);
+    int status = inputs_make(t, vel, h, rho, omega, pressure, cs, agrav, &in);
     if (status != RS_OK) { free(mark); return status; }
     /* groups: the largest nodes with at most GROUP_SIZE particles */
     long *groups = (long *)malloc((size_t)t->nnodes * sizeof(long)), ng = 0;

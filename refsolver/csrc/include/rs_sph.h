@@ -29,12 +29,14 @@ struct rs_tree;
  *   rho[n] [mass/length^3], h[n] [length], omega[n] [1], nneigh[n]
  *   (neighbours with r < 2h, self included): outputs, original order; only
  *   target entries are written (the others keep their values)
+ *   zeta[n]      NULL, or output: the softening-gradient term of rs_grav_zeta
+ *                at the converged h and rho, from the same neighbour gather
  * Returns RS_EINVAL for bad arguments (also a repeated or out-of-range
  * target), RS_ENOMEM, or RS_ENOCONV if some particle did not converge (its
  * outputs then hold the last iterate). */
 int rs_sph_density(const struct rs_tree *tree, long nt, const long *targets,
                    const double *h_guess, double hfact, double tol, int maxiter,
-                   double *rho, double *h, double *omega, long *nneigh);
+                   double *rho, double *h, double *omega, long *nneigh, double *zeta);
 
 /* SPH accelerations, du/dt, signal speed and velocity divergence of a subset
  * of the tree's particles (targets), summed over all tree particles j with
@@ -56,6 +58,10 @@ int rs_sph_density(const struct rs_tree *tree, long nt, const long *targets,
  *   vel[3n] [length/time], h[n] (> 0) [length], rho[n] (> 0) [mass/length^3],
  *   omega[n] (> 0) [1], pressure[n] (>= 0) [mass/(length time^2)],
  *   cs[n] (>= 0) [length/time]: every tree particle, original order
+ *   agrav[n]     NULL, or the gravitational softening correction
+ *                G zeta / (2 Omega) [length^5/(mass time^2)] of every particle
+ *                (Price & Monaghan 2007): added to A in the momentum
+ *                equation only, a_i -= sum_j m_j [agrav_i gW_i + agrav_j gW_j]
  *   alpha, beta  viscosity coefficients (>= 0; thesis 1 and 2)
  *   beta_sig     signal-speed coefficient (>= 0; e.g. 3)
  *   acc[3n] [length/time^2], dudt[n] [length^2/time^3], vsig[n]
@@ -65,7 +71,7 @@ int rs_sph_density(const struct rs_tree *tree, long nt, const long *targets,
 int rs_sph_forces(const struct rs_tree *tree, long nt, const long *targets,
                   const double *vel, const double *h, const double *rho,
                   const double *omega, const double *pressure, const double *cs,
-                  double alpha, double beta, double beta_sig,
+                  const double *agrav, double alpha, double beta, double beta_sig,
                   double *acc, double *dudt, double *vsig, double *divv);
 
 /* Softening-gradient term of Price & Monaghan (2007) for gravity softened by
