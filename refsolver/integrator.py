@@ -23,7 +23,8 @@ section "Time integration and the run driver", describes the scheme; in short:
   growth of at most 2 per step and ``dt_max``.  Two derivative evaluations
   per step (half step and end).
 * **Leapfrog** (``"leapfrog"``): kick-drift-kick, one evaluation per step;
-  the timestep uses the Courant and force conditions only.
+  the timestep uses the Courant and force conditions only.  With cooling,
+  u1 = cool(u0 + dt ((du/dt)0 + (du/dt)1) / 2) over the step.
 * **Bins**: dt = Delta / 2^k, k = 0 .. max_bins-1, where Delta = dt_max
   except in the last block before an output time, which is clipped so the
   output falls on a block end.  Time inside a block is an integer tick count
@@ -784,7 +785,13 @@ class Integrator:
         if self.scheme == "leapfrog":  # final kick with the new acceleration
             vh = v0 + 0.5 * dt[:, None] * mem["g_acc0"][end]
             v1 = vh + 0.5 * dt[:, None] * d.acc[end]
-            u1 = state.u[end] + 0.5 * dt * (d.dudt[end] - mem["g_dudt0"][end])
+            # u: trapezoidal heating from u0, then the step's cooling once
+            # (correcting the cooled prediction by dt (du1 - du0) / 2 instead
+            # can drive cold gas negative: the correction ignores the cooling)
+            u1 = mem["g_u0"][end] + 0.5 * dt * (mem["g_dudt0"][end] + d.dudt[end])
+            if self.cooling is not None and len(u1):
+                u1 = np.asarray(self.cooling.cool(u1, mem["g_rho0"][end], dt),
+                                dtype=float).reshape(u1.shape)
             state.vel[end], state.u[end] = v1, u1
         else:
             short = self._woken_short(mem, end, int(mem["tick"]))

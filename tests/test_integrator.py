@@ -222,6 +222,39 @@ def test_cooling_is_an_implicit_split_over_each_step():
         Integrator(StaticHeatedGas(rho), p.updated({"hydro.eos": "isothermal"}))
 
 
+class _HeatingSwitch:
+    """Hydro heating H while u > u_switch, none below (gas at rest, fixed rho)."""
+
+    def __init__(self, rho, heat, u_switch):
+        self.rho, self.heat, self.u_switch = rho, heat, u_switch
+
+    def derivatives(self, state, active=None, sink_active=None):
+        from simphysics import _derivs
+        n = state.n_gas
+        dudt = np.where(state.u > self.u_switch, self.heat, 0.0)
+        return _derivs(state, np.zeros((n, 3)), active, dudt=dudt,
+                       rho=np.full(n, self.rho))
+
+
+def test_leapfrog_cooling_keeps_cold_gas_positive():
+    """KDK with cooling: u1 = cool(u0 + dt (du0 + du1) / 2) over the step.  Here
+    the heating stops once the gas has cooled (du0 = H, du1 = 0), so correcting
+    the cooled prediction by dt (du1 - du0) / 2 would give u < 0."""
+    cool = KoyamaInutsukaCooling()
+    rho, dt = 1.0, 0.05
+    u0 = cool.internal_energy(5000.0)[0]
+    heat = 20.0 * u0 / dt
+    predicted = cool.cool(np.array([u0 + dt * heat]), rho, dt)[0]
+    assert predicted - 0.5 * dt * heat < 0                 # the old correction
+    st = State(t=0.0, pos=np.zeros((1, 3)), vel=np.zeros((1, 3)), mass=1.0, u=[u0],
+               h=0.1, id=[0])
+    p = SimParams().updated({"integrator.dt_max": dt, "cooling.enabled": True,
+                             "integrator.scheme": "leapfrog"})
+    Integrator(_HeatingSwitch(rho, heat, 0.5 * u0), p).advance(st, dt)
+    want = cool.cool(np.array([u0 + 0.5 * dt * heat]), rho, dt)[0]
+    assert st.u[0] == pytest.approx(want, rel=1e-14) and st.u[0] > 0
+
+
 def cloud(n=120, seed=2, mass=20.0):
     rng = np.random.default_rng(seed)
     r = rng.uniform(0, 1, n) ** 1.5
