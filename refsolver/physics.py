@@ -379,13 +379,13 @@ class Physics:
                 targets = idx
             tree = Tree(p_all, m_all)
             t1 = time.perf_counter()
-            zeta = self.params.gravity.enabled and self.params.gravity.grad_h_softening
+            want_zeta = self.params.gravity.enabled and self.params.gravity.grad_h_softening
             res = sph_density(p_all, m_all, hg_all, hfact=hy.hfact, tol=hy.h_tol,
-                              tree=tree, active=targets, with_zeta=zeta)
+                              tree=tree, active=targets, with_zeta=want_zeta)
             t_tree += t1 - t0
             t_dens += time.perf_counter() - t1
             h[idx], rho[idx], out["omega"][idx] = res[1], res[0], res[2]
-            if zeta:    # Price & Monaghan (2007) zeta, from the density's gather
+            if want_zeta:   # Price & Monaghan (2007) zeta, from the density's gather
                 out["zeta"][idx] = res[4]
             if self.box is None:
                 return tree, orig, t_tree, t_dens

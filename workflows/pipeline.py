@@ -547,7 +547,6 @@ class Pipeline:
     # -- trace -----------------------------------------------------------
     def stage_trace(self, cluster_folders):
         """Trace the cached per-snapshot clusters; return (folder, computed?)."""
-        from clustertrace.tracing import trace_labels
         tcfg = self.config["tracing"]
         keys = [os.path.basename(f) for f in cluster_folders]
         key = make_key("trace", STAGE_VERSIONS["trace"], tcfg, keys)
@@ -557,10 +556,7 @@ class Pipeline:
         if self.store.is_done("trace", key):
             return folder, False
         bar = Progress("trace", 1, self.progress)
-        steps = [load_table(os.path.join(f, "sinks.h5")) for f in cluster_folders]
-        res = trace_labels(steps, direction=tcfg["direction"],
-                           smooth_window=tcfg["window"],
-                           major_fraction=tcfg["major_fraction"])
+        res = self._trace_result(cluster_folders)
         folder = self.store.begin("trace", key)
         save_table(res.events, os.path.join(folder, "events.h5"))
         save_table(res.tracks, os.path.join(folder, "tracks.h5"))
@@ -945,9 +941,10 @@ class Pipeline:
 
     # -- chapter 7 ---------------------------------------------------------
     def _trace_result(self, cluster_folders):
-        """The in-memory `TraceResult` of the trace stage (deterministic: traced
-        again from the cached per-snapshot clusters, which takes well under a
-        second, rather than rebuilt from its stored tables)."""
+        """The `TraceResult` of the cached per-snapshot clusters (computed once
+        per run; when the trace stage itself is cached, traced again, which is
+        deterministic and takes well under a second, rather than rebuilt from
+        its stored tables)."""
         if "trace_result" not in self._memo:
             from clustertrace.tracing import trace_labels
             tcfg = self.config["tracing"]
