@@ -120,6 +120,32 @@ class ProgressSeries(Sequence):
         return snap
 
 
+class _Subseries(Sequence):
+    """Snapshots ``indices`` of a series, as a series (a chunk task's input)."""
+
+    def __init__(self, series, indices):
+        self.series, self.indices = series, [int(k) for k in indices]
+        self.times = np.asarray(series.times, dtype=float)[self.indices]
+
+    def __len__(self):
+        return len(self.indices)
+
+    def __getitem__(self, k):
+        return self.series[self.indices[k]]
+
+
+def series_chunk_task(source, fmt, sink_id_table, indices, func, *args):
+    """Dask task: ``func`` over the snapshots ``indices`` of the series view.
+
+    The worker opens the series itself (``source``, ``fmt``) and builds the
+    same view as the pipeline (`workflows.series_view.SeriesView` with the
+    reconstruction's sink ids), so only paths, indices and ``args`` travel.
+    """
+    from .series_view import SeriesView
+    view = SeriesView(open_series(source, format=fmt or None), sink_id_table)
+    return func(_Subseries(view, indices), *args)
+
+
 def clusters_task(path, fmt, finder_cfg, folder, sink_ids=None):
     """Find clusters in one snapshot and store the result in ``folder``.
 
@@ -317,9 +343,16 @@ class Pipeline:
         self.progress = progress
         self.keys, self.folders, self.computed = {}, {}, {}
         self._memo = {}
+        self._dask = None
 
     # -- helpers ---------------------------------------------------------
     def _client(self):
+        """The dask client of this run (created on first use; None for serial)."""
+        if self._dask is None:
+            self._dask = self._new_client()
+        return self._dask
+
+    def _new_client(self):
         sched = self.config["run"]["scheduler"]
         if sched == "serial":
             return None
@@ -363,6 +396,35 @@ class Pipeline:
 
     def _bar(self, label, total):
         return Progress(label, total, self.progress)
+
+    def _map_series(self, label, func, *args):
+        """``func(series, *args)`` over the view: one call in this process
+        (serial), or dask tasks over chunks of snapshots, their tables
+        concatenated in snapshot order (identical rows).  Only for functions
+        whose rows of a snapshot depend on that snapshot alone (and ``args``),
+        such as `reservoir_table`."""
+        view = self.view()
+        n = len(view)
+        bar = self._bar(label, n)
+        client = self._client() if n > 1 else None
+        if client is None:
+            return func(ProgressSeries(view, bar), *args)
+        from dask.distributed import as_completed
+        workers = max(1, len(client.scheduler_info().get("workers", {})))
+        chunks = [c for c in np.array_split(np.arange(n), min(n, 4 * workers)) if len(c)]
+        shared = [client.scatter(a, broadcast=True) for a in args]
+        ids = self._sink_id_table()
+        futs = {client.submit(series_chunk_task, self.source, self._fmt(), ids,
+                              c.tolist(), func, *shared, pure=False): j
+                for j, c in enumerate(chunks)}
+        parts = [None] * len(chunks)
+        for fut in as_completed(futs):
+            j = futs[fut]
+            parts[j] = fut.result()
+            bar.update(len(chunks[j]), f"chunk {j + 1}/{len(chunks)}")
+        out = pd.concat(parts, ignore_index=True)
+        out.attrs = dict(parts[0].attrs)
+        return out
 
     # -- series ----------------------------------------------------------
     def stage_series(self):
@@ -501,8 +563,9 @@ class Pipeline:
         return self._memo["view"]
 
     # -- clusters --------------------------------------------------------
-    def stage_clusters(self, index: pd.DataFrame, client=None):
-        """Run the finder on every snapshot not yet done; return folders and count."""
+    def stage_clusters(self, index: pd.DataFrame):
+        """Run the finder on every snapshot not yet done (one dask task per
+        snapshot with a scheduler); return folders and count."""
         fcfg = self.config["finder"]
         fmt = self.config["run"]["format"]
         ids_table = self._sink_id_table() if "history" in self.folders else None
@@ -529,6 +592,7 @@ class Pipeline:
             self.store.finish("clusters", key, summary)
             bar.update(1, f"t={summary['time']:.3g} Myr {summary['n_clusters']} cl.")
 
+        client = self._client()
         if client is None:
             for path, key, ids in todo:
                 finish(key, clusters_task(path, fmt, fcfg,
@@ -688,9 +752,7 @@ class Pipeline:
         def compute(folder):
             if not self._has_history():
                 return {"skipped": self._no_history_reason()}
-            view = self.view()
-            bar = self._bar("reservoirs", len(view))
-            t = reservoir_table(ProgressSeries(view, bar), self.history())
+            t = self._map_series("reservoirs", reservoir_table, self.history())
             save_table(t, os.path.join(folder, "reservoirs.h5"))
             save_table(hmr_age_bins(t, tuple(bins)), os.path.join(folder, "hmr_age_bins.h5"))
             return {"rows": int(len(t))}
@@ -1021,18 +1083,20 @@ class Pipeline:
         (e.g. ``("figure_data",)`` also runs the history, clusters, trace,
         sink and cluster tables); by default every stage runs.
         """
+        try:
+            return self._run(stages)
+        finally:
+            if self._dask is not None:
+                self._dask.close()
+                self._dask = None
+
+    def _run(self, stages):
         t0 = time.perf_counter()
         want = _with_dependencies(stages)
         index = self.stage_series()
         if "history" in want:
             self.stage_history(index)
-        client = self._client() if "clusters" in want else None
-        try:
-            folders, n = self.stage_clusters(index, client) if "clusters" in want \
-                else ([], 0)
-        finally:
-            if client is not None:
-                client.close()
+        folders, n = self.stage_clusters(index) if "clusters" in want else ([], 0)
         self.computed["clusters"] = n
         trace_folder = None
         if "trace" in want:
