@@ -71,17 +71,19 @@ def test_dask_local_cluster_matches_serial(tmp_path):
         pd.testing.assert_frame_equal(serial.sink_labels(i), par.sink_labels(i))
         pd.testing.assert_frame_equal(serial.clusters(i), par.clusters(i))
     # a series with gas: the reservoirs stage as dask tasks over chunks of
-    # snapshots gives the serial table
+    # snapshots gives the serial table...
     from clusterseries import write_cluster_series
     write_cluster_series(str(tmp_path / "gas"))
     serial = pl.Pipeline(tmp_path / "gas", tmp_path / "c", progress=False).run(
-        stages=("reservoirs",))
+        stages=("reservoirs", "presink"))
     par = pl.Pipeline(tmp_path / "gas", tmp_path / "d", cfg, progress=False).run(
-        stages=("reservoirs",))
-    a, b = serial.table("reservoirs", "reservoirs"), par.table("reservoirs", "reservoirs")
-    assert len(a) > 0 and par.computed["reservoirs"] == 1
-    pd.testing.assert_frame_equal(a, b)
-    assert a.attrs == b.attrs
+        stages=("reservoirs", "presink"))
+    # ... and the pre-sink profiles as one task per formation snapshot
+    for stage, name in (("reservoirs", "reservoirs"), ("presink", "profiles")):
+        a, b = serial.table(stage, name), par.table(stage, name)
+        assert len(a) > 0 and par.computed[stage] == 1
+        pd.testing.assert_frame_equal(a, b)
+        assert a.attrs == b.attrs
 
 
 def test_config_errors(tmp_path):

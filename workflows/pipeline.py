@@ -134,16 +134,22 @@ class _Subseries(Sequence):
         return self.series[self.indices[k]]
 
 
-def series_chunk_task(source, fmt, sink_id_table, indices, func, *args):
-    """Dask task: ``func`` over the snapshots ``indices`` of the series view.
-
-    The worker opens the series itself (``source``, ``fmt``) and builds the
-    same view as the pipeline (`workflows.series_view.SeriesView` with the
-    reconstruction's sink ids), so only paths, indices and ``args`` travel.
-    """
+def _worker_view(source, fmt, sink_id_table):
+    """The pipeline's view of the series, opened where a task runs
+    (`workflows.series_view.SeriesView` with the reconstruction's sink ids),
+    so that only paths, indices and arguments travel."""
     from .series_view import SeriesView
-    view = SeriesView(open_series(source, format=fmt or None), sink_id_table)
-    return func(_Subseries(view, indices), *args)
+    return SeriesView(open_series(source, format=fmt or None), sink_id_table)
+
+
+def series_chunk_task(source, fmt, sink_id_table, indices, func, *args):
+    """Dask task: ``func(series, *args)`` over the snapshots ``indices``."""
+    return func(_Subseries(_worker_view(source, fmt, sink_id_table), indices), *args)
+
+
+def series_call_task(source, fmt, sink_id_table, func, *args, **kwargs):
+    """Dask task: ``func(series, *args, **kwargs)`` on the whole (lazy) view."""
+    return func(_worker_view(source, fmt, sink_id_table), *args, **kwargs)
 
 
 def clusters_task(path, fmt, finder_cfg, folder, sink_ids=None):
@@ -424,6 +430,32 @@ class Pipeline:
             bar.update(len(chunks[j]), f"chunk {j + 1}/{len(chunks)}")
         out = pd.concat(parts, ignore_index=True)
         out.attrs = dict(parts[0].attrs)
+        return out
+
+    def _call_each(self, label, func, shared, calls):
+        """``[func(view, *shared, **kw) for kw, note in calls]``: in this process
+        (serial) or one dask task per call, results in the order of ``calls``
+        (``note`` labels the progress bar)."""
+        view = self.view()
+        bar = self._bar(label, max(len(calls), 1))
+        client = self._client() if len(calls) > 1 else None
+        out = [None] * len(calls)
+        if client is None:
+            for j, (kw, note) in enumerate(calls):
+                out[j] = func(view, *shared, **kw)
+                bar.update(1, note)
+        else:
+            from dask.distributed import as_completed
+            sh = [client.scatter(a, broadcast=True) for a in shared]
+            ids = self._sink_id_table()
+            futs = {client.submit(series_call_task, self.source, self._fmt(), ids, func,
+                                  *sh, pure=False, **kw): j
+                    for j, (kw, _) in enumerate(calls)}
+            for fut in as_completed(futs):
+                j = futs[fut]
+                out[j] = fut.result()
+                bar.update(1, calls[j][1])
+        bar.finish()
         return out
 
     # -- series ----------------------------------------------------------
@@ -773,8 +805,8 @@ class Pipeline:
             soft = _softening(tc["softening"])
             r_grid = default_r_grid(tc["r_min"], tc["r_max"], int(tc["n_r"]))
             lead = None if tc["presink_lead"] < 0 else tc["presink_lead"]
-            # group sinks by the snapshot their profile is taken at: one call per
-            # snapshot, so that the progress bar moves
+            # group sinks by the snapshot their profile is taken at: one call
+            # (one dask task with a scheduler) per snapshot
             times = view.times
             tform = hist.formation_time(hist.sinks.index.to_numpy())
             kk = (np.searchsorted(times, tform, side="left") - 1 if lead is None else
@@ -782,15 +814,13 @@ class Pipeline:
             ids = hist.sinks.index.to_numpy(np.int64)
             ok = (kk >= 0) & np.isfinite(tform)
             groups = np.unique(kk[ok])
-            bar = self._bar("presink profiles", max(len(groups), 1))
-            parts = []
+            calls = []
             for k in groups:
                 want = ids[ok & (kk == k)]
-                parts.append(presink_profiles(view, hist, r_grid, lead=lead,
-                                              softening=soft, method=tc["gravity"],
-                                              sink_ids=want))
-                bar.update(1, f"{len(want)} sinks at t={times[k]:.3g}")
-            bar.finish()
+                calls.append(({"lead": lead, "softening": soft, "method": tc["gravity"],
+                               "sink_ids": want}, f"{len(want)} sinks at t={times[k]:.3g}"))
+            parts = self._call_each("presink profiles", presink_profiles, (hist, r_grid),
+                                    calls)
             if not parts or not sum(len(p) for p in parts):
                 return {"skipped": "no sink forms after the first snapshot, so no "
                                    "reservoir can be seen before formation"}
