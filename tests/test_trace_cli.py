@@ -51,6 +51,10 @@ def test_trace_summary_and_gallery(traced):
     # chapter 7: three bound clumps, none torn apart, so nothing is flagged and
     # the best-scoring traced cluster is shown
     assert "associations flagged: 0; chapter 7 shows traced cluster" in text
+    # the shown (best-scoring) system still gets its comparison clusters
+    choice = pl.PipelineResult.from_dir(out).table("associations", "choice").iloc[0]
+    assert not choice["flagged"] and len(choice["comparisons"].split()) >= 1
+    assert str(int(choice["system"])) not in choice["comparisons"].split()
     assert f"gallery: {out / 'figures' / 'index.html'}" in text
     assert re.search(r"peak memory \d+ MB", text)
     html = (out / "figures" / "index.html").read_text()

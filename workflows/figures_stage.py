@@ -378,6 +378,7 @@ class Association:
         self.systems = inp.table("associations", "systems")
         self.members = inp.table("associations", "members")
         self.inp = inp
+        self.flagged = bool(row["flagged"])
         self.system = int(row["system"])
         self.comparisons = [int(c) for c in str(row["comparisons"]).split()]
         self.t_min = float(row["t_min"]) if np.isfinite(row["t_min"]) else None
@@ -389,6 +390,11 @@ class Association:
         self.fields = dict(CAPTION_FIELDS, what=what, cmp=cmp_txt)
 
     def out(self, fig, **extra):
+        if not self.flagged:      # the figures call the shown system "association"
+            for ax in fig.axes:
+                leg = ax.get_legend()
+                for t in leg.get_texts() if leg is not None else ():
+                    t.set_text(t.get_text().replace("association ", "cluster "))
         return fig, dict(self.fields, **extra)
 
 
@@ -542,8 +548,9 @@ def key_numbers(result: PipelineResult) -> dict:
 
 
 # ---------------------------------------------------------------- drawing
-def _capital(text):
-    return text[:1].upper() + text[1:]
+def _capital(text, template):
+    """A caption that opens with a field ("{what} ...") starts with a capital."""
+    return text[:1].upper() + text[1:] if template.startswith("{") else text
 
 
 def draw_figures(result, config=None, source=None, *, numbers=None, progress=False) -> dict:
@@ -589,10 +596,11 @@ def draw_figures(result, config=None, source=None, *, numbers=None, progress=Fal
             fig = spec.draw(inp)
             if isinstance(fig, tuple):
                 fig, fields = fig
-                caption = _capital(caption.format(**fields))
+                caption = _capital(caption.format(**fields), spec.caption)
         except MissingInput as exc:
             skipped.append({"number": spec.number,
-                            "caption": _capital(spec.caption.format(**CAPTION_FIELDS)),
+                            "caption": _capital(spec.caption.format(**CAPTION_FIELDS),
+                                                spec.caption),
                             "reason": str(exc.args[0] if exc.args else exc)})
             bar.update(1, f"{spec.number} skipped")
             continue

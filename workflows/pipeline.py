@@ -53,7 +53,7 @@ STAGE_VERSIONS = {"series": 1, "history": 1, "clusters": 2, "trace": 1,
                   "potential_change": 1, "totals": 1, "sink_table": 1,
                   "cluster_table": 1, "cluster_reservoirs": 1, "reservoirs": 1,
                   "presink": 1, "timescales": 1, "density_mass": 1, "figure_data": 1,
-                  "maps": 1, "map": 1, "associations": 1}
+                  "maps": 1, "map": 1, "associations": 2}
 
 #: The chapter 4-7 table stages, in the order they run.
 TABLE_STAGES = ("potential_change", "totals", "sink_table", "cluster_table",
@@ -1085,6 +1085,7 @@ class Pipeline:
                 diag, trace, parameters=params,
                 systems=None if user < 0 else [user],
                 comparisons={user: comps} if user >= 0 and comps else None)
+            _compare_the_shown_system(det, diag, trace, params, user if user >= 0 else None)
             choice = association_choice(det, diag, user if user >= 0 else None)
             row = choice.iloc[0]
             chosen = [int(row["system"])] + [int(c) for c in str(row["comparisons"]).split()]
@@ -1179,6 +1180,25 @@ def _with_dependencies(stages):
     for s in stages:
         add(s)
     return want
+
+
+def _compare_the_shown_system(det, diag, trace, params, user):
+    """Give the system chapter 7 shows comparison clusters when the detector
+    chose none for it (it chooses them for candidates and named systems only,
+    so the best-scoring system of a run without a candidate has none)."""
+    import math
+    from clustertrace.associations import choose_comparisons, chosen_system
+    name, _, ev = chosen_system(det.evidence, user)
+    if len(det.comparisons) and (det.comparisons["system"] == name).any():
+        return
+    snap = ev["snapshot_min"] if ev is not None else math.nan
+    if not math.isfinite(snap):
+        snap = int(diag.of(name)["snapshot"].iloc[-1])
+    extra = choose_comparisons(diag, name, int(snap), trace=trace, parameters=params)
+    units = det.comparisons.attrs.get("units", {})
+    det.comparisons = pd.concat([det.comparisons, extra], ignore_index=True) \
+        if len(det.comparisons) else extra
+    det.comparisons.attrs["units"] = dict(units)
 
 
 def _int_ids(df, columns=("system", "comparison", "duplicate_of", "host_cluster")):
