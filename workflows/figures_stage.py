@@ -452,18 +452,19 @@ def _f7_6(inp):
     return a.out(ch7.fig_7_6(a.systems, a.members, a.system))
 
 
-@register("7.7", "Volume density inside the half-mass radius, sinks only: {what} (red)"
-          "{cmp}.")
-def _f7_7(inp):
-    a = _assoc(inp)
-    return a.out(ch7.fig_7_7(a.systems, a.system, a.comparisons))
+def _register_compared(number, caption, draw):
+    """A time-series figure of the shown system against its comparison clusters:
+    ``draw(systems, system, comparisons)``."""
+    def recipe(inp):
+        a = _assoc(inp)
+        return a.out(draw(a.systems, a.system, a.comparisons))
+    register(number, caption)(recipe)
 
 
-@register("7.8", "Volume density inside the half-mass radius, sinks and gas still to be "
-          "accreted: {what} (red){cmp}.")
-def _f7_8(inp):
-    a = _assoc(inp)
-    return a.out(ch7.fig_7_8(a.systems, a.system, a.comparisons))
+_register_compared("7.7", "Volume density inside the half-mass radius, sinks only: {what} "
+                   "(red){cmp}.", ch7.fig_7_7)
+_register_compared("7.8", "Volume density inside the half-mass radius, sinks and gas still "
+                   "to be accreted: {what} (red){cmp}.", ch7.fig_7_8)
 
 
 @register("7.9", "The tidal force construction (schematic): the pulls of an external source "
@@ -472,24 +473,12 @@ def _f7_9(inp):
     return ch7.fig_7_9()
 
 
-@register("7.10", "Median ratio of the tidal force to the self-gravity force on the members: "
-          "{what} (red){cmp}.")
-def _f7_10(inp):
-    a = _assoc(inp)
-    return a.out(ch7.fig_7_10(a.systems, a.system, a.comparisons))
-
-
-@register("7.11", "Binding ratio E_kin / |E_grav| (spherical): {what} (red){cmp}.")
-def _f7_11(inp):
-    a = _assoc(inp)
-    return a.out(ch7.fig_7_11(a.systems, a.system, a.comparisons))
-
-
-@register("7.12", "Tidal binding ratio (E_kin + E_tid) / |E_grav| (spherical, eq. 7.4): "
-          "{what} (red){cmp}.")
-def _f7_12(inp):
-    a = _assoc(inp)
-    return a.out(ch7.fig_7_12(a.systems, a.system, a.comparisons))
+_register_compared("7.10", "Median ratio of the tidal force to the self-gravity force on the "
+                   "members: {what} (red){cmp}.", ch7.fig_7_10)
+_register_compared("7.11", "Binding ratio E_kin / |E_grav| (spherical): {what} (red){cmp}.",
+                   ch7.fig_7_11)
+_register_compared("7.12", "Tidal binding ratio (E_kin + E_tid) / |E_grav| (spherical, eq. "
+                   "7.4): {what} (red){cmp}.", ch7.fig_7_12)
 
 
 # ---------------------------------------------------------------- key numbers

@@ -32,6 +32,7 @@ manifest and no tables; the figures that need it are skipped with that reason.
 """
 from __future__ import annotations
 
+import functools
 import glob
 import json
 import os
@@ -134,22 +135,20 @@ class _Subseries(Sequence):
         return self.series[self.indices[k]]
 
 
-def _worker_view(source, fmt, sink_id_table):
-    """The pipeline's view of the series, opened where a task runs
-    (`workflows.series_view.SeriesView` with the reconstruction's sink ids),
-    so that only paths, indices and arguments travel."""
-    from .series_view import SeriesView
-    return SeriesView(open_series(source, format=fmt or None), sink_id_table)
-
-
-def series_chunk_task(source, fmt, sink_id_table, indices, func, *args):
-    """Dask task: ``func(series, *args)`` over the snapshots ``indices``."""
-    return func(_Subseries(_worker_view(source, fmt, sink_id_table), indices), *args)
+def _on_snapshots(view, *args, func, indices):
+    """``func(series, *args)`` over the snapshots ``indices`` of ``view`` (one
+    chunk of `Pipeline._map_series`)."""
+    return func(_Subseries(view, indices), *args)
 
 
 def series_call_task(source, fmt, sink_id_table, func, *args, **kwargs):
-    """Dask task: ``func(series, *args, **kwargs)`` on the whole (lazy) view."""
-    return func(_worker_view(source, fmt, sink_id_table), *args, **kwargs)
+    """Dask task: ``func(view, *args, **kwargs)`` on the pipeline's view of the
+    series, opened where the task runs (`workflows.series_view.SeriesView`
+    with the reconstruction's sink ids), so that only paths, indices and
+    arguments travel."""
+    from .series_view import SeriesView
+    view = SeriesView(open_series(source, format=fmt or None), sink_id_table)
+    return func(view, *args, **kwargs)
 
 
 def clusters_task(path, fmt, finder_cfg, folder, sink_ids=None):
@@ -411,23 +410,14 @@ class Pipeline:
         such as `reservoir_table`."""
         view = self.view()
         n = len(view)
-        bar = self._bar(label, n)
         client = self._client() if n > 1 else None
         if client is None:
-            return func(ProgressSeries(view, bar), *args)
-        from dask.distributed import as_completed
+            return func(ProgressSeries(view, self._bar(label, n)), *args)
         workers = max(1, len(client.scheduler_info().get("workers", {})))
         chunks = [c for c in np.array_split(np.arange(n), min(n, 4 * workers)) if len(c)]
-        shared = [client.scatter(a, broadcast=True) for a in args]
-        ids = self._sink_id_table()
-        futs = {client.submit(series_chunk_task, self.source, self._fmt(), ids,
-                              c.tolist(), func, *shared, pure=False): j
-                for j, c in enumerate(chunks)}
-        parts = [None] * len(chunks)
-        for fut in as_completed(futs):
-            j = futs[fut]
-            parts[j] = fut.result()
-            bar.update(len(chunks[j]), f"chunk {j + 1}/{len(chunks)}")
+        calls = [({"indices": c.tolist()}, f"snapshots {c[0]}-{c[-1]}") for c in chunks]
+        parts = self._call_each(label, functools.partial(_on_snapshots, func=func), args,
+                                calls)
         out = pd.concat(parts, ignore_index=True)
         out.attrs = dict(parts[0].attrs)
         return out
