@@ -69,7 +69,7 @@ def main(argv=None):
 
     sizes = [20000] if args.quick else [int(s) for s in args.sizes]
     threads = sorted({1, refsolver.max_threads()})
-    ours_theta = [0.5, 0.6, 0.7, 0.8, 0.9]
+    ours_theta = [0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2]
     ptg_cfg = [(0.5, False), (0.7, False), (0.5, True), (0.7, True)]
     rng = np.random.default_rng(42)
     # warm up numba (compile) outside the timings

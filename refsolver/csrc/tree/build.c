@@ -30,29 +30,44 @@ unsigned long long rs_tree_key(const rs_tree *t, double x, double y, double z)
     return k;
 }
 
+/* Stable LSD radix sort, 8 bits per pass; each pass counts and scatters
+ * contiguous chunks of the keys in parallel (chunk c's items of one digit go
+ * after those of chunks < c), so the result equals the serial sort's. */
 int rs_radix_sort(long n, unsigned long long *keys, long *idx)
 {
+    long nch = n >= 65536 ? 32 : 1;          /* chunks (not threads: fixed) */
     unsigned long long *k2 = (unsigned long long *)malloc((size_t)(n > 0 ? n : 1) * sizeof *k2);
     long *i2 = (long *)malloc((size_t)(n > 0 ? n : 1) * sizeof *i2);
-    if (!k2 || !i2) { free(k2); free(i2); return RS_ENOMEM; }
+    long (*cnt)[256] = malloc((size_t)nch * sizeof *cnt);
+    if (!k2 || !i2 || !cnt) { free(k2); free(i2); free(cnt); return RS_ENOMEM; }
     unsigned long long *ka = keys, *kb = k2;
     long *ia = idx, *ib = i2;
     for (int pass = 0; pass < 8; pass++) {   /* 63-bit keys: 8 passes of 8 bits */
-        long cnt[257];
-        memset(cnt, 0, sizeof cnt);
-        int sh = 8 * pass;
-        for (long i = 0; i < n; i++) cnt[((ka[i] >> sh) & 0xff) + 1]++;
-        if (cnt[((ka[0] >> sh) & 0xff) + 1] == n) continue; /* all equal: skip */
-        for (int b = 0; b < 256; b++) cnt[b + 1] += cnt[b];
-        for (long i = 0; i < n; i++) {
-            long d = cnt[(ka[i] >> sh) & 0xff]++;
-            kb[d] = ka[i]; ib[d] = ia[i];
+        const int sh = 8 * pass;
+#pragma omp parallel for schedule(static) if (nch > 1)
+        for (long c = 0; c < nch; c++) {
+            memset(cnt[c], 0, sizeof cnt[c]);
+            for (long i = c * n / nch; i < (c + 1) * n / nch; i++) cnt[c][(ka[i] >> sh) & 0xff]++;
+        }
+        long d0 = n > 0 ? (long)((ka[0] >> sh) & 0xff) : 0, tot = 0;
+        for (long c = 0; c < nch; c++) tot += cnt[c][d0];
+        if (tot == n) continue;              /* all keys share this digit: skip */
+        long run = 0;
+        for (int d = 0; d < 256; d++)
+            for (long c = 0; c < nch; c++) { long k = cnt[c][d]; cnt[c][d] = run; run += k; }
+#pragma omp parallel for schedule(static) if (nch > 1)
+        for (long c = 0; c < nch; c++) {
+            long *off = cnt[c];
+            for (long i = c * n / nch; i < (c + 1) * n / nch; i++) {
+                long d = off[(ka[i] >> sh) & 0xff]++;
+                kb[d] = ka[i]; ib[d] = ia[i];
+            }
         }
         unsigned long long *tk = ka; ka = kb; kb = tk;
         long *ti = ia; ia = ib; ib = ti;
     }
     if (ka != keys) { memcpy(keys, ka, (size_t)n * sizeof *keys); memcpy(idx, ia, (size_t)n * sizeof *idx); }
-    free(k2); free(i2);
+    free(k2); free(i2); free(cnt);
     return RS_OK;
 }
 

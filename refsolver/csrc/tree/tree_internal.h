@@ -15,17 +15,22 @@
 #include "../kernels/cubic.h"
 
 typedef struct {
-    double com[3];      /* centre of mass [length] */
-    double mass;        /* total mass */
-    double q[6];        /* traceless quadrupole about com, sum m (3 x_a x_b - r^2 d_ab):
-                           xx, xy, xz, yy, yz, zz [mass length^2] */
+    /* read at every visit of a walk: first, so that it spans two cache lines
+     * (measured 3 % faster at N = 1e6 than the moments first) */
     double bmin[3], bmax[3]; /* bounding box of the node's particles */
+    double com[3];      /* centre of mass [length] */
     double size;        /* side l of the node's cube [length] */
     double delta;       /* |com - cube centre| [length] */
     double hmax;        /* largest softening length inside */
-    long first, count;  /* particle range (Morton order) */
     long next;          /* preorder index after this subtree */
     int leaf;
+    int pad_;
+    /* read when the node is accepted or opened */
+    double mass;        /* total mass */
+    double q[6];        /* traceless quadrupole about com, sum m (3 x_a x_b - r^2 d_ab):
+                           xx, xy, xz, yy, yz, zz [mass length^2] */
+    long first, count;  /* particle range (Morton order) */
+    double pad2_;       /* to 192 bytes, three cache lines */
 } rs_node;
 
 struct rs_tree {
@@ -76,43 +81,25 @@ static inline double rs_box_box_d2(const double *alo, const double *ahi,
 }
 
 /* Softened pair law of one softening length h (thesis eqs. 2.30-2.31 via the
- * kernels of cubic.h): potential per unit mass *pk [1/length] and force factor
- * *fr [1/length^3], a = -m fr dx.  h = 0 or r >= 2h: Newtonian. */
-static inline void rs_pair_law(double r, double r2, double h, double *pk, double *fr)
+ * kernels of cubic.h): potential per unit mass *pk [1/length] and force
+ * factor *fr [1/length^3], a = -m fr dx; h = 0 or r >= 2h: Newtonian.
+ * Written without branches, for vector loops: takes r, 1/r (any finite value
+ * at r = 0), h and 1/h (both 0 for a point mass).  The force factor is
+ * f(q)/q of rs_soft_force_q, finite at q = 0; the outer branch uses
+ * 1/q = h/r, so that no division beyond 1/r is needed. */
+static inline void rs_pair_law_vec(double r, double rinv, double h, double hinv,
+                                   double *pk, double *fr)
 {
-    if (h > 0.0 && r < 2.0 * h) {
-        double hinv = 1.0 / h, q = r * hinv;
-        *pk = rs_soft_phi_q(q) * hinv;
-        /* f(q)/q, finite at q = 0 (inner branch of rs_soft_force_q divided by q) */
-        double fq = (q < 1.0) ? 4.0 / 3.0 - q * q * (1.2 - 0.5 * q)
-                              : rs_soft_force_q(q) / q;
-        *fr = fq * hinv * hinv * hinv;
-    } else {
-        double inv = 1.0 / r;
-        *pk = -inv;
-        *fr = inv / r2;
-    }
-}
-
-/* Pair potential and force factor for softening lengths hi, hj: mean of the
- * two laws (as rs_direct_gravity), symmetric in i, j.  Returns 0 for a
- * coincident unsoftened pair (no term), else 1. */
-static inline int rs_pair_mean(double r2, double hi, double hj, double *pk, double *fr)
-{
-    double r = sqrt(r2);
-    if (hi > 0.0 && hj > 0.0) {
-        if (hi == hj) { rs_pair_law(r, r2, hi, pk, fr); return 1; }
-        double p1, f1, p2, f2;
-        rs_pair_law(r, r2, hi, &p1, &f1);
-        rs_pair_law(r, r2, hj, &p2, &f2);
-        *pk = 0.5 * (p1 + p2);
-        *fr = 0.5 * (f1 + f2);
-        return 1;
-    }
-    if (hi > 0.0 || hj > 0.0) { rs_pair_law(r, r2, hi > 0.0 ? hi : hj, pk, fr); return 1; }
-    if (r2 == 0.0) return 0;
-    rs_pair_law(r, r2, 0.0, pk, fr);
-    return 1;
+    double q = r * hinv, q2 = q * q, u = h * rinv;   /* u = 1/q */
+    double pin = q2 * (2.0 / 3.0 - q2 * (0.3 - 0.1 * q)) - 1.4;
+    double fin = 4.0 / 3.0 - q2 * (1.2 - 0.5 * q);
+    double pout = q2 * (4.0 / 3.0 - q + q2 * (0.3 - q * (1.0 / 30.0))) - 1.6
+                  + u * (1.0 / 15.0);
+    double fout = 8.0 / 3.0 - 3.0 * q + q2 * (1.2 - q * (1.0 / 6.0))
+                  - u * u * u * (1.0 / 15.0);
+    int soft = h > 0.0 && q < 2.0, in = q < 1.0;
+    *pk = soft ? (in ? pin : pout) * hinv : -rinv;
+    *fr = soft ? (in ? fin : fout) * hinv * hinv * hinv : rinv * rinv * rinv;
 }
 
 /* Growable list of particle indices (Morton order), thread-private. */

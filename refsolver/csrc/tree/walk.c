@@ -1,18 +1,31 @@
 /* Tree gravity (rs_tree_gravity) and neighbour gather (rs_tree_neighbours).
  *
  * Gravity uses group walks (Barnes 1990): targets are bunched in groups of
- * up to leaf_size spatially close points (the tree's leaves when the targets
- * are the sources; Morton-ordered chunks otherwise).  One walk per group
- * builds an interaction list of accepted nodes (monopole + quadrupole, exact
- * Newtonian multipole expansion about the node's centre of mass) and of the
- * particles of opened leaves (softened pair law, thesis eqs. 2.30-2.31, mean
- * of the two kernel laws as in rs_direct_gravity).  The opening criterion is
- * the Barnes-Hut geometric one with the centre-of-mass offset (Barnes 1994):
- * accept if  d > l/theta + delta,  d = distance from the node's centre of
- * mass to the group's bounding box, l = node cube side, delta = |com - cube
- * centre|; a node is also opened whenever its particle box comes within
+ * up to group_size spatially close points (the largest tree nodes holding at
+ * most group_size particles when the targets are the sources; Morton-ordered
+ * chunks otherwise).  One walk per group builds an interaction list of
+ * accepted nodes (monopole + quadrupole, exact Newtonian multipole expansion
+ * about the node's centre of mass) and of the particles of opened leaves
+ * (softened pair law, thesis eqs. 2.30-2.31, mean of the two kernel laws as
+ * in rs_direct_gravity).  The opening criterion is the Barnes-Hut geometric
+ * one with the centre-of-mass offset (Barnes 1994): accept if
+ * d > l/theta + delta,  d = distance from the node's centre of mass to the
+ * group's bounding box, l = node cube side, delta = |com - cube centre|; a
+ * node is also opened whenever its particle box comes within
  * 2 max(h_target, h_node) of the group's box, so that every softened pair is
- * summed particle by particle. */
+ * summed particle by particle.  Particles of an opened leaf that lie beyond
+ * 2 max(h_target, h_j) of the whole group box go to a Newtonian list, the
+ * rest to the softened one.
+ *
+ * Walks are shared in two levels: the groups of one "super-group" (up to
+ * RS_SUPER_GROUPS groups, the largest tree nodes holding at most that many
+ * times group_size particles) share one walk of the far tree.  A node the
+ * super-group's box accepts is accepted by every group inside it (a group's
+ * box is inside the super-group's, so its distance is no smaller); a node
+ * that fails even at the super-group box's far side (d + diam < l/theta +
+ * delta) is opened by every group, so the shared walk descends into it; any
+ * other node is left to each group's own walk of that subtree.  The lists
+ * are the same as those of separate walks per group. */
 #include <string.h>
 #include "tree_internal.h"
 
@@ -20,14 +33,17 @@
 #include <omp.h>
 #endif
 
-/* Hot loops are compiled twice (AVX2/FMA and baseline) and chosen at load
- * time, when the compiler supports function multiversioning. */
+/* Hot loops are compiled three times (AVX-512, AVX2/FMA and baseline) and
+ * chosen at load time, when the compiler supports function multiversioning. */
 #if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && __GNUC__ >= 12 \
     && !defined(RS_NO_CLONES)
-#define RS_CLONES __attribute__((target_clones("arch=x86-64-v3", "default")))
+#define RS_CLONES __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
 #else
 #define RS_CLONES
 #endif
+
+/* Groups per super-group (shared far-field walk). */
+#define RS_SUPER_GROUPS 8
 
 /* Growable structure-of-arrays buffer of nf double fields. */
 typedef struct { double *f[10]; long n, cap; int nf; } soa;
@@ -48,12 +64,14 @@ static int soa_reserve(soa *a, long need)
 
 static void soa_free(soa *a) { for (int k = 0; k < a->nf; k++) free(a->f[k]); }
 
-/* Interaction list of one target group. */
+/* Interaction list of one group (the shared nodes of its super-group are
+ * kept apart, in a soa of the same layout as `nodes`). */
 typedef struct {
     soa nodes;     /* accepted nodes: x, y, z, mass, qxx, qxy, qxz, qyy, qyz, qzz */
     soa far;       /* particles beyond every softening length: x, y, z, m */
-    soa near;      /* particles that may be softened: x, y, z, m, h */
+    soa near;      /* particles that may be softened: x, y, z, m, h, 1/h */
     long *nj; long njcap; /* Morton index of each near particle (self skip) */
+    double nhmin, nhmax;  /* smallest and largest h of the near particles */
 } ilist;
 
 static void ilist_free(ilist *L)
@@ -61,84 +79,137 @@ static void ilist_free(ilist *L)
     soa_free(&L->nodes); soa_free(&L->far); soa_free(&L->near); free(L->nj);
 }
 
-/* Build the interaction list of one group with box [lo, hi], largest target
- * softening gh (opening criterion in the file header). */
-static int walk_group(const rs_tree *t, const double *lo, const double *hi, double gh,
-                      double inv_theta, ilist *L)
+static int push_node(soa *a, const rs_node *nd)
 {
-    L->nodes.n = L->far.n = L->near.n = 0;
+    if (soa_reserve(a, a->n + 1)) return RS_ENOMEM;
+    long k = a->n++;
+    a->f[0][k] = nd->com[0]; a->f[1][k] = nd->com[1]; a->f[2][k] = nd->com[2];
+    a->f[3][k] = nd->mass;
+    for (int c = 0; c < 6; c++) a->f[4 + c][k] = nd->q[c];
+    return RS_OK;
+}
+
+/* Shared walk of a super-group with box [lo, hi], largest target softening
+ * gh: accepted nodes go to *shared, nodes its groups must decide to *roots. */
+static int walk_super(const rs_tree *t, const double *lo, const double *hi, double gh,
+                      double inv_theta, soa *shared, rs_idlist *roots)
+{
+    shared->n = 0; roots->n = 0;
+    double diam = sqrt((hi[0] - lo[0]) * (hi[0] - lo[0]) + (hi[1] - lo[1]) * (hi[1] - lo[1])
+                       + (hi[2] - lo[2]) * (hi[2] - lo[2]));
     long i = 0;
     while (i < t->nnodes) {
         const rs_node *nd = &t->nodes[i];
         double ro = nd->size * inv_theta + nd->delta;
         double hs = 2.0 * (gh > nd->hmax ? gh : nd->hmax);
         double bb = rs_box_box_d2(lo, hi, nd->bmin, nd->bmax);
-        int clear = bb > hs * hs && bb > 0.0;  /* no kernel overlap, disjoint */
-        if (clear && rs_box_point_d2(lo, hi, nd->com) > ro * ro) {
-            soa *a = &L->nodes;
-            if (soa_reserve(a, a->n + 1)) return RS_ENOMEM;
-            long k = a->n++;
-            a->f[0][k] = nd->com[0]; a->f[1][k] = nd->com[1]; a->f[2][k] = nd->com[2];
-            a->f[3][k] = nd->mass;
-            for (int c = 0; c < 6; c++) a->f[4 + c][k] = nd->q[c];
+        double dc2 = rs_box_point_d2(lo, hi, nd->com);
+        if (bb > hs * hs && bb > 0.0 && dc2 > ro * ro) {
+            if (push_node(shared, nd)) return RS_ENOMEM;
             i = nd->next;
-        } else if (nd->leaf) {
-            soa *a = clear ? &L->far : &L->near;
-            if (soa_reserve(a, a->n + nd->count)) return RS_ENOMEM;
-            if (!clear && a->cap > L->njcap) {
-                long *p = (long *)realloc(L->nj, (size_t)a->cap * sizeof(long));
-                if (!p) return RS_ENOMEM;
-                L->nj = p; L->njcap = a->cap;
-            }
-            for (long j = nd->first; j < nd->first + nd->count; j++) {
-                long k = a->n++;
-                a->f[0][k] = t->x[3 * j]; a->f[1][k] = t->x[3 * j + 1];
-                a->f[2][k] = t->x[3 * j + 2]; a->f[3][k] = t->m[j];
-                if (!clear) { a->f[4][k] = t->h[j]; L->nj[k] = j; }
-            }
-            i = nd->next;
+        } else if (!nd->leaf && sqrt(dc2) + diam <= ro) {
+            i++;                                    /* opened by every group */
         } else {
-            i++;
+            if (rs_idlist_push(roots, i)) return RS_ENOMEM;
+            i = nd->next;
         }
     }
     return RS_OK;
 }
 
-/* Sum the interaction list at one target (x, softening hi, Morton index
- * skip or -1).  Outputs potential and acceleration per unit G. */
-RS_CLONES
-static void eval_target(const ilist *L, const double *x, double hi, long skip,
-                        double *phi, double *acc)
+/* Walk of one group with box [lo, hi], largest target softening gh, over the
+ * subtrees roots[0..nr) (opening criterion in the file header). */
+static int walk_group(const rs_tree *t, const double *lo, const double *hi, double gh,
+                      double inv_theta, const long *roots, long nr, ilist *L)
 {
-    const double tx = x[0], ty = x[1], tz = x[2];
-    double p = 0.0, ax = 0.0, ay = 0.0, az = 0.0;
-    /* nodes (Newtonian monopole + quadrupole about the centre of mass):
-     *   phi = -M/r - (1/2) r.Q.r / r^5
-     *   a   = -M r/r^3 + Q.r/r^5 - (5/2) (r.Q.r) r / r^7,   r = x - com */
-    {
-        const soa *a = &L->nodes;
-        const double *cx = a->f[0], *cy = a->f[1], *cz = a->f[2], *cm = a->f[3];
-        const double *q0 = a->f[4], *q1 = a->f[5], *q2 = a->f[6], *q3 = a->f[7],
-                     *q4 = a->f[8], *q5 = a->f[9];
-        const long nn = a->n;
-#pragma omp simd reduction(+:p, ax, ay, az)
-        for (long k = 0; k < nn; k++) {
-            double dx = tx - cx[k], dy = ty - cy[k], dz = tz - cz[k];
-            double r2 = dx * dx + dy * dy + dz * dz;
-            double rinv = 1.0 / sqrt(r2), rinv2 = rinv * rinv;
-            double mr = cm[k] * rinv;
-            double qx = q0[k] * dx + q1[k] * dy + q2[k] * dz;
-            double qy = q1[k] * dx + q3[k] * dy + q4[k] * dz;
-            double qz = q2[k] * dx + q4[k] * dy + q5[k] * dz;
-            double rqr = dx * qx + dy * qy + dz * qz;
-            double rinv5 = rinv2 * rinv2 * rinv;
-            double c = -(mr + 2.5 * rqr * rinv5) * rinv2;
-            p -= mr + 0.5 * rqr * rinv5;
-            ax += c * dx + qx * rinv5;
-            ay += c * dy + qy * rinv5;
-            az += c * dz + qz * rinv5;
+    L->nodes.n = L->far.n = L->near.n = 0;
+    L->nhmin = HUGE_VAL; L->nhmax = -HUGE_VAL;
+    for (long r = 0; r < nr; r++) {
+        long i = roots[r], end = t->nodes[roots[r]].next;
+        while (i < end) {
+            const rs_node *nd = &t->nodes[i];
+            double ro = nd->size * inv_theta + nd->delta;
+            double hs = 2.0 * (gh > nd->hmax ? gh : nd->hmax);
+            double bb = rs_box_box_d2(lo, hi, nd->bmin, nd->bmax);
+            int clear = bb > hs * hs && bb > 0.0;  /* no kernel overlap, disjoint */
+            if (clear && rs_box_point_d2(lo, hi, nd->com) > ro * ro) {
+                if (push_node(&L->nodes, nd)) return RS_ENOMEM;
+                i = nd->next;
+            } else if (nd->leaf) {
+                if (soa_reserve(&L->far, L->far.n + nd->count)
+                    || soa_reserve(&L->near, L->near.n + nd->count)) return RS_ENOMEM;
+                if (L->near.cap > L->njcap) {
+                    long *p = (long *)realloc(L->nj, (size_t)L->near.cap * sizeof(long));
+                    if (!p) return RS_ENOMEM;
+                    L->nj = p; L->njcap = L->near.cap;
+                }
+                for (long j = nd->first; j < nd->first + nd->count; j++) {
+                    const double *xj = t->x + 3 * j;
+                    double hj = t->h[j], hp = 2.0 * (gh > hj ? gh : hj);
+                    int out = clear || rs_box_point_d2(lo, hi, xj) > hp * hp;
+                    soa *a = out ? &L->far : &L->near;
+                    long k = a->n++;
+                    a->f[0][k] = xj[0]; a->f[1][k] = xj[1]; a->f[2][k] = xj[2];
+                    a->f[3][k] = t->m[j];
+                    if (!out) {
+                        a->f[4][k] = hj; a->f[5][k] = hj > 0.0 ? 1.0 / hj : 0.0;
+                        L->nj[k] = j;
+                        if (hj < L->nhmin) L->nhmin = hj;
+                        if (hj > L->nhmax) L->nhmax = hj;
+                    }
+                }
+                i = nd->next;
+            } else {
+                i++;
+            }
         }
     }
+    return RS_OK;
+}
+
+/* Newtonian monopole + quadrupole terms of the nodes in *a at (tx, ty, tz),
+ * added to s[0] (potential) and s[1..3] (acceleration), per unit G:
+ *   phi = -M/r - (1/2) r.Q.r / r^5
+ *   a   = -M r/r^3 + Q.r/r^5 - (5/2) (r.Q.r) r / r^7,   r = x - com */
+static inline void node_terms(const soa *a, double tx, double ty, double tz, double *s)
+{
+    const double *cx = a->f[0], *cy = a->f[1], *cz = a->f[2], *cm = a->f[3];
+    const double *q0 = a->f[4], *q1 = a->f[5], *q2 = a->f[6], *q3 = a->f[7],
+                 *q4 = a->f[8], *q5 = a->f[9];
+    const long nn = a->n;
+    double p = 0.0, ax = 0.0, ay = 0.0, az = 0.0;
+#pragma omp simd reduction(+:p, ax, ay, az)
+    for (long k = 0; k < nn; k++) {
+        double dx = tx - cx[k], dy = ty - cy[k], dz = tz - cz[k];
+        double r2 = dx * dx + dy * dy + dz * dz;
+        double rinv = 1.0 / sqrt(r2), rinv2 = rinv * rinv;
+        double mr = cm[k] * rinv;
+        double qx = q0[k] * dx + q1[k] * dy + q2[k] * dz;
+        double qy = q1[k] * dx + q3[k] * dy + q4[k] * dz;
+        double qz = q2[k] * dx + q4[k] * dy + q5[k] * dz;
+        double rqr = dx * qx + dy * qy + dz * qz;
+        double rinv5 = rinv2 * rinv2 * rinv;
+        double c = -(mr + 2.5 * rqr * rinv5) * rinv2;
+        p -= mr + 0.5 * rqr * rinv5;
+        ax += c * dx + qx * rinv5;
+        ay += c * dy + qy * rinv5;
+        az += c * dz + qz * rinv5;
+    }
+    s[0] += p; s[1] += ax; s[2] += ay; s[3] += az;
+}
+
+/* Sum the interaction list (with the super-group's shared nodes) at one
+ * target (x, softening hi, Morton index skip or -1).  Outputs potential and
+ * acceleration per unit G. */
+RS_CLONES
+static void eval_target(const ilist *L, const soa *shared, const double *x, double hi,
+                        long skip, double *phi, double *acc)
+{
+    const double tx = x[0], ty = x[1], tz = x[2];
+    double s[4] = {0.0, 0.0, 0.0, 0.0};
+    node_terms(shared, tx, ty, tz, s);
+    node_terms(&L->nodes, tx, ty, tz, s);
+    double p = s[0], ax = s[1], ay = s[2], az = s[3];
     {   /* particles outside every kernel: Newtonian point masses */
         const soa *a = &L->far;
         const double *px = a->f[0], *py = a->f[1], *pz = a->f[2], *pm = a->f[3];
@@ -153,36 +224,83 @@ static void eval_target(const ilist *L, const double *x, double hi, long skip,
             ax -= mr3 * dx; ay -= mr3 * dy; az -= mr3 * dz;
         }
     }
-    {   /* near particles.  Pass 1 (vectorised): Newtonian terms of the pairs
-         * outside both kernels (r >= 2 max(hi, hj)); pass 2 (scalar): the
-         * softened pair law inside (thesis eqs. 2.30-2.31), skipping self. */
+    {   /* particles that may be softened: the pair law (thesis eqs.
+         * 2.30-2.31, mean of the two kernel laws as rs_direct_gravity)
+         * without branches, so that it vectorises; the own term skipped */
         const soa *a = &L->near;
-        const double *px = a->f[0], *py = a->f[1], *pz = a->f[2], *pm = a->f[3], *ph = a->f[4];
+        const double *px = a->f[0], *py = a->f[1], *pz = a->f[2], *pm = a->f[3],
+                     *ph = a->f[4], *phinv = a->f[5];
+        const long *nj = L->nj;
         const long np = a->n;
+        const double hiinv = hi > 0.0 ? 1.0 / hi : 0.0;
+        if (L->nhmin == hi && L->nhmax == hi) {
+            /* every pair has the same softening length: one law */
 #pragma omp simd reduction(+:p, ax, ay, az)
-        for (long k = 0; k < np; k++) {
-            double dx = tx - px[k], dy = ty - py[k], dz = tz - pz[k];
-            double r2 = dx * dx + dy * dy + dz * dz;
-            double hs = 2.0 * (hi > ph[k] ? hi : ph[k]);
-            int out = r2 >= hs * hs && r2 > 0.0;
-            double rinv = 1.0 / sqrt(out ? r2 : 1.0);
-            double mr = (out ? pm[k] : 0.0) * rinv, mr3 = mr * rinv * rinv;
-            p -= mr;
-            ax -= mr3 * dx; ay -= mr3 * dy; az -= mr3 * dz;
-        }
-        for (long k = 0; k < np; k++) {
-            double dx = tx - px[k], dy = ty - py[k], dz = tz - pz[k];
-            double r2 = dx * dx + dy * dy + dz * dz;
-            double hs = 2.0 * (hi > ph[k] ? hi : ph[k]);
-            if ((r2 >= hs * hs && r2 > 0.0) || L->nj[k] == skip) continue;
-            double pk, fr;
-            if (!rs_pair_mean(r2, hi, ph[k], &pk, &fr)) continue;
-            double m = pm[k];
-            p += m * pk;
-            ax -= m * fr * dx; ay -= m * fr * dy; az -= m * fr * dz;
+            for (long k = 0; k < np; k++) {
+                double dx = tx - px[k], dy = ty - py[k], dz = tz - pz[k];
+                double r2 = dx * dx + dy * dy + dz * dz;
+                int use = (r2 > 0.0 || hi > 0.0) && nj[k] != skip;
+                double rinv = 1.0 / sqrt(r2 > 0.0 ? r2 : 1.0), pk, fr;
+                rs_pair_law_vec(r2 * rinv, rinv, hi, hiinv, &pk, &fr);
+                double m = use ? pm[k] : 0.0;
+                p += m * pk;
+                ax -= m * fr * dx; ay -= m * fr * dy; az -= m * fr * dz;
+            }
+        } else {
+            /* the two laws averaged: (hi, hj) if both are softened, else the
+             * one softened law twice, else the Newtonian law twice */
+#pragma omp simd reduction(+:p, ax, ay, az)
+            for (long k = 0; k < np; k++) {
+                double dx = tx - px[k], dy = ty - py[k], dz = tz - pz[k];
+                double r2 = dx * dx + dy * dy + dz * dz;
+                double hj = ph[k], hjinv = phinv[k];
+                double hA = hi > 0.0 ? hi : hj, iA = hi > 0.0 ? hiinv : hjinv;
+                double hB = hj > 0.0 ? hj : hi, iB = hj > 0.0 ? hjinv : hiinv;
+                int use = (r2 > 0.0 || hA > 0.0) && nj[k] != skip;
+                double rinv = 1.0 / sqrt(r2 > 0.0 ? r2 : 1.0), r = r2 * rinv;
+                double pA, fA, pB, fB;
+                rs_pair_law_vec(r, rinv, hA, iA, &pA, &fA);
+                rs_pair_law_vec(r, rinv, hB, iB, &pB, &fB);
+                double m = use ? pm[k] : 0.0;
+                p += m * 0.5 * (pA + pB);
+                double mf = m * 0.5 * (fA + fB);
+                ax -= mf * dx; ay -= mf * dy; az -= mf * dz;
+            }
         }
     }
     *phi = p; acc[0] = ax; acc[1] = ay; acc[2] = az;
+}
+
+/* Bounding box and largest softening of the targets [s0, s1). */
+static double target_box(const double *X, const double *H, long s0, long s1,
+                         double *lo, double *hi)
+{
+    double hmax = 0.0;
+    for (int k = 0; k < 3; k++) { lo[k] = HUGE_VAL; hi[k] = -HUGE_VAL; }
+    for (long s = s0; s < s1; s++) {
+        for (int k = 0; k < 3; k++) {
+            double v = X[3 * s + k];
+            if (v < lo[k]) lo[k] = v;
+            if (v > hi[k]) hi[k] = v;
+        }
+        if (H[s] > hmax) hmax = H[s];
+    }
+    return hmax;
+}
+
+/* Start of each of the largest tree nodes holding <= size particles (or
+ * leaves), in Morton order, into out[] (room for nnodes + 1); returns the
+ * count and sets out[count] = n. */
+static long node_groups(const rs_tree *t, long size, long *out)
+{
+    long ng = 0, i = 0;
+    while (i < t->nnodes) {
+        const rs_node *nd = &t->nodes[i];
+        if (nd->leaf || nd->count <= size) { out[ng++] = nd->first; i = nd->next; }
+        else i++;
+    }
+    out[ng] = t->n;
+    return ng;
 }
 
 int rs_tree_gravity(const rs_tree *t, long nt, const double *tpos,
@@ -205,22 +323,27 @@ int rs_tree_gravity(const rs_tree *t, long nt, const double *tpos,
     }
     const long gsize = group_size > 0 ? group_size : 64;
     /* Targets in group order: gx (positions), gh, gskip (Morton index of the
-     * source to skip), gout (output slot); groups [gstart[g], gstart[g+1]).
-     * Own particles: groups are the largest nodes holding <= group_size
-     * particles.  Other targets: Morton-sorted chunks of group_size. */
-    double *gx = NULL, *gh = NULL; long *gskip = NULL, *gout = NULL, *gstart = NULL;
-    long ng = 0;
+     * source to skip), gout (output slot); groups [gstart[g], gstart[g+1]),
+     * super-groups of groups [sup[u], sup[u+1]).  Own particles: groups and
+     * super-groups are tree nodes (node_groups).  Other targets:
+     * Morton-sorted chunks of gsize, RS_SUPER_GROUPS chunks per super-group. */
+    double *gx = NULL, *gh = NULL; long *gskip = NULL, *gout = NULL, *gstart = NULL, *sup = NULL;
+    long ng = 0, nsup = 0;
     int status = RS_OK;
     if (self) {
         gstart = (long *)malloc((size_t)(t->nnodes + 1) * sizeof(long));
-        if (!gstart) return RS_ENOMEM;
-        long i = 0;
-        while (i < t->nnodes) {
-            const rs_node *nd = &t->nodes[i];
-            if (nd->leaf || nd->count <= gsize) { gstart[ng++] = nd->first; i = nd->next; }
-            else i++;
+        long *sfirst = (long *)malloc((size_t)(t->nnodes + 1) * sizeof(long));
+        sup = (long *)malloc((size_t)(t->nnodes + 1) * sizeof(long));
+        if (!gstart || !sfirst || !sup) { free(gstart); free(sfirst); free(sup); return RS_ENOMEM; }
+        ng = node_groups(t, gsize, gstart);
+        nsup = node_groups(t, gsize * RS_SUPER_GROUPS, sfirst);
+        /* groups are nested in super-groups (both are tree nodes, and a group
+         * node has an ancestor-or-self among the super-group nodes) */
+        for (long u = 0, g = 0; u <= nsup; u++) {
+            while (g < ng && gstart[g] < sfirst[u]) g++;
+            sup[u] = (u == nsup) ? ng : g;
         }
-        gstart[ng] = t->n;
+        free(sfirst);
     } else {
         long *ord = (long *)malloc((size_t)nt * sizeof(long));
         unsigned long long *keys = (unsigned long long *)malloc((size_t)nt * sizeof *keys);
@@ -229,8 +352,10 @@ int rs_tree_gravity(const rs_tree *t, long nt, const double *tpos,
         gskip = (long *)malloc((size_t)nt * sizeof(long));
         gout = (long *)malloc((size_t)nt * sizeof(long));
         ng = (nt + gsize - 1) / gsize;
+        nsup = (ng + RS_SUPER_GROUPS - 1) / RS_SUPER_GROUPS;
         gstart = (long *)malloc((size_t)(ng + 1) * sizeof(long));
-        if (!ord || !keys || !gx || !gh || !gskip || !gout || !gstart) { status = RS_ENOMEM; }
+        sup = (long *)malloc((size_t)(nsup + 1) * sizeof(long));
+        if (!ord || !keys || !gx || !gh || !gskip || !gout || !gstart || !sup) status = RS_ENOMEM;
         if (status == RS_OK) {
             for (long i = 0; i < nt; i++) {
                 keys[i] = rs_tree_key(t, tpos[3 * i], tpos[3 * i + 1], tpos[3 * i + 2]);
@@ -247,51 +372,58 @@ int rs_tree_gravity(const rs_tree *t, long nt, const double *tpos,
                 gout[s] = i;
             }
             for (long g = 0; g <= ng; g++) gstart[g] = (g * gsize < nt) ? g * gsize : nt;
+            for (long u = 0; u <= nsup; u++)
+                sup[u] = (u * RS_SUPER_GROUPS < ng) ? u * RS_SUPER_GROUPS : ng;
         }
         free(ord); free(keys);
-        if (status != RS_OK) { free(gx); free(gh); free(gskip); free(gout); free(gstart); return status; }
+        if (status != RS_OK) {
+            free(gx); free(gh); free(gskip); free(gout); free(gstart); free(sup);
+            return status;
+        }
     }
     const double inv_theta = 1.0 / theta;
+    const double *X = self ? t->x : gx;
+    const double *H = self ? t->h : gh;
 
 #pragma omp parallel
     {
         ilist L;
         memset(&L, 0, sizeof L);
-        L.nodes.nf = 10; L.far.nf = 4; L.near.nf = 5;
+        L.nodes.nf = 10; L.far.nf = 4; L.near.nf = 6;
+        soa shared;
+        memset(&shared, 0, sizeof shared);
+        shared.nf = 10;
+        rs_idlist roots = {NULL, 0, 0};
         int st = RS_OK;
-#pragma omp for schedule(dynamic, 4)
-        for (long g = 0; g < ng; g++) {
+#pragma omp for schedule(dynamic, 1)
+        for (long u = 0; u < nsup; u++) {
             if (st != RS_OK) continue;
-            long s0 = gstart[g], s1 = gstart[g + 1];
-            const double *X = self ? t->x : gx;
-            const double *H = self ? t->h : gh;
-            double lo[3] = {HUGE_VAL, HUGE_VAL, HUGE_VAL}, hi[3] = {-HUGE_VAL, -HUGE_VAL, -HUGE_VAL};
-            double hmax = 0.0;
-            for (long s = s0; s < s1; s++) {
-                for (int k = 0; k < 3; k++) {
-                    double v = X[3 * s + k];
-                    if (v < lo[k]) lo[k] = v;
-                    if (v > hi[k]) hi[k] = v;
+            double lo[3], hi[3];
+            double hmax = target_box(X, H, gstart[sup[u]], gstart[sup[u + 1]], lo, hi);
+            st = walk_super(t, lo, hi, hmax, inv_theta, &shared, &roots);
+            for (long g = sup[u]; g < sup[u + 1] && st == RS_OK; g++) {
+                long s0 = gstart[g], s1 = gstart[g + 1];
+                hmax = target_box(X, H, s0, s1, lo, hi);
+                st = walk_group(t, lo, hi, hmax, inv_theta, roots.j, roots.n, &L);
+                if (st != RS_OK) break;
+                for (long s = s0; s < s1; s++) {
+                    double p, a[3];
+                    eval_target(&L, &shared, X + 3 * s, H[s], self ? s : gskip[s], &p, a);
+                    long o = self ? t->perm[s] : gout[s];
+                    if (phi) phi[o] = G * p;
+                    if (acc) { acc[3 * o] = G * a[0]; acc[3 * o + 1] = G * a[1]; acc[3 * o + 2] = G * a[2]; }
                 }
-                if (H[s] > hmax) hmax = H[s];
-            }
-            st = walk_group(t, lo, hi, hmax, inv_theta, &L);
-            if (st != RS_OK) continue;
-            for (long s = s0; s < s1; s++) {
-                double p, a[3];
-                eval_target(&L, X + 3 * s, H[s], self ? s : gskip[s], &p, a);
-                long o = self ? t->perm[s] : gout[s];
-                if (phi) phi[o] = G * p;
-                if (acc) { acc[3 * o] = G * a[0]; acc[3 * o + 1] = G * a[1]; acc[3 * o + 2] = G * a[2]; }
             }
         }
         ilist_free(&L);
+        soa_free(&shared);
+        free(roots.j);
         if (st != RS_OK) {
 #pragma omp atomic write
             status = st;
         }
     }
-    free(gx); free(gh); free(gskip); free(gout); free(gstart);
+    free(gx); free(gh); free(gskip); free(gout); free(gstart); free(sup);
     return status;
 }
 
