@@ -38,6 +38,9 @@ def tree():
                    f"({r['pytreegrav_p99']:.2e}) | {r['speedup_same_theta']:.2f} | "
                    f"**{r['speedup_equal_or_better_accuracy']:.2f}** "
                    f"({r['refsolver_theta_at_equal_accuracy']}) |")
+    sp = [r["speedup_equal_or_better_accuracy"] or 0.0 for r in d["summary"]]
+    out += ["", f"At equal or better p99: speed-up >= 3 in {sum(x >= 3 for x in sp)} of "
+                f"{len(sp)} comparisons; smallest {min(sp):.2f}, largest {max(sp):.2f}."]
     out += ["", "| code | N | threads | theta | quad | outputs | time [s] | us/particle "
             "| median err | p99 err |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in d["runs"]:

@@ -125,7 +125,14 @@ def tree_gravity(positions, masses, softening=None, *, targets=None,
     Notes
     -----
     Pair softening is the mean of the two kernel laws, as in `direct_gravity`,
-    so the near field agrees with the direct sum to round-off.  Tree forces
+    so the near field agrees with the direct sum to round-off.  Far-field
+    terms (accepted multipoles, Newtonian particles) are summed in single
+    precision, relative to each target group's centre and in units of the
+    root cell and the total mass, where that keeps each separation exact to
+    about 1e-6 (docs/solver.md); elsewhere, and for every softened pair, in
+    double.  This rounding (~1e-7 relative) is far below the multipole error
+    at any useful ``theta`` and does not depend on the position of the origin
+    or the units of the inputs.  Tree forces
     are not exactly antisymmetric (a node's multipole acting on a particle is
     not the reverse of that particle acting on the node), so total momentum
     is conserved only to the level of the force error.

@@ -127,6 +127,48 @@ def test_far_field_is_point_mass():
     np.testing.assert_allclose(phi, phi_d, rtol=1e-6)
 
 
+def test_single_precision_far_field_is_translation_and_unit_invariant():
+    """The far field is summed in single precision relative to each group's
+    centre, in units of the root cube and the total mass (walk.c): moving the
+    system 1e4 sizes away, or expressing it in cgs units (lengths x 3.1e18,
+    masses x 2e33), changes the result only at float round-off (~1e-7),
+    far below the tree error itself (~1e-3)."""
+    rng = np.random.default_rng(21)
+    n = 20000
+    x = plummer_sphere(n, rng)
+    m = rng.random(n) / n
+    h = np.full(n, 0.02)
+    phi, acc = refsolver.tree_gravity(x, m, h)
+    phi_s, acc_s = refsolver.tree_gravity(x + 1e4, m, h)
+    e_shift = rel_err(acc_s, acc)
+    L, M, G = 3.086e18, 1.989e33, 6.674e-8
+    phi_c, acc_c = refsolver.tree_gravity(x * L, m * M, h * L, G=G)
+    e_units = rel_err(acc_c / (G * M / L ** 2), acc)
+    print("shift: median, max", np.median(e_shift), e_shift.max(),
+          "cgs: median, max", np.median(e_units), e_units.max())
+    assert np.all(np.isfinite(acc_c)) and np.all(np.isfinite(phi_c))
+    assert np.median(e_shift) < 1e-6 and e_shift.max() < 1e-5
+    assert np.median(e_units) < 1e-6 and e_units.max() < 1e-5
+    np.testing.assert_allclose(phi_s, phi, rtol=1e-6)
+    np.testing.assert_allclose(phi_c / (G * M / L), phi, rtol=1e-6)
+
+
+def test_close_source_of_a_wide_group_is_summed_in_double_precision():
+    """Targets spread over a large box form one group; a source 1e-4 outside
+    the box, next to one target, would lose ~1e-3 of its force in single
+    precision (offsets of size 10, separation 1e-4), so the walk keeps such
+    entries in double precision: the result equals direct summation."""
+    rng = np.random.default_rng(22)
+    src = np.vstack([[-1e-4, 0.0, 0.0], 20.0 + rng.random((300, 3))])
+    m = np.concatenate([[1.0], np.full(300, 1e-3)])
+    targets = np.vstack([[0.0, 0.0, 0.0], 10.0 * rng.random((40, 3))])
+    phi, acc = refsolver.tree_gravity(src, m, 0.0, targets=targets, theta=0.5)
+    phi_d, acc_d = refsolver.direct_gravity(src, m, 0.0, targets=targets)
+    print("close target: rel. error", rel_err(acc[:1], acc_d[:1]))
+    assert rel_err(acc[:1], acc_d[:1])[0] < 1e-9
+    assert abs(phi[0] / phi_d[0] - 1) < 1e-9
+
+
 def test_variable_softening_and_set_softening():
     rng = np.random.default_rng(5)
     n = 5000

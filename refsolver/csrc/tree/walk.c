@@ -25,7 +25,10 @@
  * that fails even at the super-group box's far side (d + diam < l/theta +
  * delta) is opened by every group, so the shared walk descends into it; any
  * other node is left to each group's own walk of that subtree.  The lists
- * are the same as those of separate walks per group. */
+ * are the same as those of separate walks per group.
+ *
+ * Far-field terms are summed in single precision where that is safe (see
+ * RS_FLOAT_RATIO below), softened pairs always in double. */
 #include <string.h>
 #include "tree_internal.h"
 
@@ -42,11 +45,20 @@
 #define RS_CLONES
 #endif
 
+/* Helpers of the hot function must be inlined into each of its clones (a
+ * helper compiled on its own gets only the baseline instruction set). */
+#if defined(__GNUC__)
+#define RS_INLINE static inline __attribute__((always_inline))
+#else
+#define RS_INLINE static inline
+#endif
+
 /* Groups per super-group (shared far-field walk). */
 #define RS_SUPER_GROUPS 8
 
-/* Growable structure-of-arrays buffer of nf double fields. */
+/* Growable structure-of-arrays buffers of nf double or float fields. */
 typedef struct { double *f[10]; long n, cap; int nf; } soa;
+typedef struct { float *f[10]; long n, cap; int nf; } fsoa;
 
 static int soa_reserve(soa *a, long need)
 {
@@ -62,21 +74,88 @@ static int soa_reserve(soa *a, long need)
     return RS_OK;
 }
 
-static void soa_free(soa *a) { for (int k = 0; k < a->nf; k++) free(a->f[k]); }
+static int fsoa_reserve(fsoa *a, long need)
+{
+    if (need <= a->cap) return RS_OK;
+    long nc = a->cap ? a->cap : 256;
+    while (nc < need) nc *= 2;
+    for (int k = 0; k < a->nf; k++) {
+        float *p = (float *)realloc(a->f[k], (size_t)nc * sizeof(float));
+        if (!p) return RS_ENOMEM;
+        a->f[k] = p;
+    }
+    a->cap = nc;
+    return RS_OK;
+}
 
-/* Interaction list of one group (the shared nodes of its super-group are
- * kept apart, in a soa of the same layout as `nodes`). */
+static void soa_free(soa *a) { for (int k = 0; k < a->nf; k++) free(a->f[k]); }
+static void fsoa_free(fsoa *a) { for (int k = 0; k < a->nf; k++) free(a->f[k]); }
+
+/* Far-field terms (accepted nodes, Newtonian particles) are summed in single
+ * precision when that is safe, in double otherwise.  A single-precision
+ * entry stores its position relative to an origin o (the centre of its
+ * group's or super-group's box) in units of the root cube side L, its mass
+ * in units of the total mass M and its quadrupole in M L^2, so that every
+ * value is of order one or less whatever the caller's units.  It is used
+ * only if the distance d from its centre of mass to the box is at least
+ * diam/RS_FLOAT_RATIO (diam = the box's diagonal) and at least 1e-6 L: the
+ * separation target - source, formed from two single-precision offsets of
+ * size <= d + diam, is then exact to 1.5 RS_FLOAT_RATIO + 1 = 13 float
+ * roundings (8e-7) relative to itself, and r^-5 of the quadrupole stays
+ * below the float range limit.  Everything else (near nodes of sparse
+ * groups, e.g. widely spaced sinks) goes to the double-precision lists. */
+#define RS_FLOAT_RATIO 8.0
+
+/* Scales and origin of the single-precision lists. */
+typedef struct { double o[3], lsc, msc, dmin2; } fscale;
+
+/* The interaction list of one group.  The super-group's shared nodes are
+ * kept apart (shared lists, with their own origin). */
 typedef struct {
     soa nodes;     /* accepted nodes: x, y, z, mass, qxx, qxy, qxz, qyy, qyz, qzz */
+    fsoa fnodes;   /* the same in single precision (fscale) */
     soa far;       /* particles beyond every softening length: x, y, z, m */
+    fsoa ffar;     /* the same in single precision */
     soa near;      /* particles that may be softened: x, y, z, m, h, 1/h */
     long *nj; long njcap; /* Morton index of each near particle (self skip) */
     double nhmin, nhmax;  /* smallest and largest h of the near particles */
+    fscale sc;     /* of fnodes and ffar: the group box's centre */
 } ilist;
+
+typedef struct { soa nodes; fsoa fnodes; fscale sc; } shlist;
+
+static void ilist_init(ilist *L)
+{
+    memset(L, 0, sizeof *L);
+    L->nodes.nf = 10; L->fnodes.nf = 10; L->far.nf = 4; L->ffar.nf = 4; L->near.nf = 6;
+}
 
 static void ilist_free(ilist *L)
 {
-    soa_free(&L->nodes); soa_free(&L->far); soa_free(&L->near); free(L->nj);
+    soa_free(&L->nodes); fsoa_free(&L->fnodes); soa_free(&L->far); fsoa_free(&L->ffar);
+    soa_free(&L->near); free(L->nj);
+}
+
+/* Origin and scales for a box [lo, hi]; returns its diagonal. */
+static double set_fscale(const rs_tree *t, double mtot, const double *lo, const double *hi,
+                         fscale *sc)
+{
+    double d2 = 0.0;
+    for (int k = 0; k < 3; k++) {
+        sc->o[k] = 0.5 * (lo[k] + hi[k]);
+        d2 += (hi[k] - lo[k]) * (hi[k] - lo[k]);
+    }
+    sc->lsc = 1.0 / t->rsize;
+    sc->msc = mtot > 0.0 ? 1.0 / mtot : 1.0;
+    sc->dmin2 = 1e-12 * t->rsize * t->rsize;
+    return sqrt(d2);
+}
+
+/* Whether an entry at squared distance d2 from a box of diagonal diam may be
+ * summed in single precision (see RS_FLOAT_RATIO). */
+static inline int float_ok(double d2, double diam, const fscale *sc)
+{
+    return d2 >= sc->dmin2 && d2 * (RS_FLOAT_RATIO * RS_FLOAT_RATIO) >= diam * diam;
 }
 
 static int push_node(soa *a, const rs_node *nd)
@@ -89,14 +168,24 @@ static int push_node(soa *a, const rs_node *nd)
     return RS_OK;
 }
 
-/* Shared walk of a super-group with box [lo, hi], largest target softening
- * gh: accepted nodes go to *shared, nodes its groups must decide to *roots. */
-static int walk_super(const rs_tree *t, const double *lo, const double *hi, double gh,
-                      double inv_theta, soa *shared, rs_idlist *roots)
+static int push_fnode(fsoa *a, const rs_node *nd, const fscale *sc)
 {
-    shared->n = 0; roots->n = 0;
-    double diam = sqrt((hi[0] - lo[0]) * (hi[0] - lo[0]) + (hi[1] - lo[1]) * (hi[1] - lo[1])
-                       + (hi[2] - lo[2]) * (hi[2] - lo[2]));
+    if (fsoa_reserve(a, a->n + 1)) return RS_ENOMEM;
+    long k = a->n++;
+    double qs = sc->msc * sc->lsc * sc->lsc;
+    for (int c = 0; c < 3; c++) a->f[c][k] = (float)((nd->com[c] - sc->o[c]) * sc->lsc);
+    a->f[3][k] = (float)(nd->mass * sc->msc);
+    for (int c = 0; c < 6; c++) a->f[4 + c][k] = (float)(nd->q[c] * qs);
+    return RS_OK;
+}
+
+/* Shared walk of a super-group with box [lo, hi], largest target softening
+ * gh: accepted nodes go to *sh, nodes its groups must decide to *roots. */
+static int walk_super(const rs_tree *t, double mtot, const double *lo, const double *hi,
+                      double gh, double inv_theta, shlist *sh, rs_idlist *roots)
+{
+    sh->nodes.n = sh->fnodes.n = 0; roots->n = 0;
+    double diam = set_fscale(t, mtot, lo, hi, &sh->sc);
     long i = 0;
     while (i < t->nnodes) {
         const rs_node *nd = &t->nodes[i];
@@ -105,7 +194,9 @@ static int walk_super(const rs_tree *t, const double *lo, const double *hi, doub
         double bb = rs_box_box_d2(lo, hi, nd->bmin, nd->bmax);
         double dc2 = rs_box_point_d2(lo, hi, nd->com);
         if (bb > hs * hs && bb > 0.0 && dc2 > ro * ro) {
-            if (push_node(shared, nd)) return RS_ENOMEM;
+            int st = float_ok(dc2, diam, &sh->sc) ? push_fnode(&sh->fnodes, nd, &sh->sc)
+                                                  : push_node(&sh->nodes, nd);
+            if (st) return RS_ENOMEM;
             i = nd->next;
         } else if (!nd->leaf && sqrt(dc2) + diam <= ro) {
             i++;                                    /* opened by every group */
@@ -119,11 +210,13 @@ static int walk_super(const rs_tree *t, const double *lo, const double *hi, doub
 
 /* Walk of one group with box [lo, hi], largest target softening gh, over the
  * subtrees roots[0..nr) (opening criterion in the file header). */
-static int walk_group(const rs_tree *t, const double *lo, const double *hi, double gh,
-                      double inv_theta, const long *roots, long nr, ilist *L)
+static int walk_group(const rs_tree *t, double mtot, const double *lo, const double *hi,
+                      double gh, double inv_theta, const long *roots, long nr, ilist *L)
 {
-    L->nodes.n = L->far.n = L->near.n = 0;
+    L->nodes.n = L->fnodes.n = L->far.n = L->ffar.n = L->near.n = 0;
     L->nhmin = HUGE_VAL; L->nhmax = -HUGE_VAL;
+    const fscale *sc = &L->sc;
+    double diam = set_fscale(t, mtot, lo, hi, &L->sc);
     for (long r = 0; r < nr; r++) {
         long i = roots[r], end = t->nodes[roots[r]].next;
         while (i < end) {
@@ -132,11 +225,15 @@ static int walk_group(const rs_tree *t, const double *lo, const double *hi, doub
             double hs = 2.0 * (gh > nd->hmax ? gh : nd->hmax);
             double bb = rs_box_box_d2(lo, hi, nd->bmin, nd->bmax);
             int clear = bb > hs * hs && bb > 0.0;  /* no kernel overlap, disjoint */
-            if (clear && rs_box_point_d2(lo, hi, nd->com) > ro * ro) {
-                if (push_node(&L->nodes, nd)) return RS_ENOMEM;
+            double dc2 = clear ? rs_box_point_d2(lo, hi, nd->com) : 0.0;
+            if (clear && dc2 > ro * ro) {
+                int st = float_ok(dc2, diam, sc) ? push_fnode(&L->fnodes, nd, sc)
+                                                 : push_node(&L->nodes, nd);
+                if (st) return RS_ENOMEM;
                 i = nd->next;
             } else if (nd->leaf) {
                 if (soa_reserve(&L->far, L->far.n + nd->count)
+                    || fsoa_reserve(&L->ffar, L->ffar.n + nd->count)
                     || soa_reserve(&L->near, L->near.n + nd->count)) return RS_ENOMEM;
                 if (L->near.cap > L->njcap) {
                     long *p = (long *)realloc(L->nj, (size_t)L->near.cap * sizeof(long));
@@ -146,17 +243,31 @@ static int walk_group(const rs_tree *t, const double *lo, const double *hi, doub
                 for (long j = nd->first; j < nd->first + nd->count; j++) {
                     const double *xj = t->x + 3 * j;
                     double hj = t->h[j], hp = 2.0 * (gh > hj ? gh : hj);
-                    int out = clear || rs_box_point_d2(lo, hi, xj) > hp * hp;
-                    soa *a = out ? &L->far : &L->near;
+                    /* distance of the particle from the box: >= the boxes' */
+                    double d2 = clear ? bb : rs_box_point_d2(lo, hi, xj);
+                    if (clear || d2 > hp * hp) {
+                        if (float_ok(d2, diam, sc)) {
+                            fsoa *a = &L->ffar;
+                            long k = a->n++;
+                            for (int c = 0; c < 3; c++)
+                                a->f[c][k] = (float)((xj[c] - sc->o[c]) * sc->lsc);
+                            a->f[3][k] = (float)(t->m[j] * sc->msc);
+                        } else {
+                            soa *a = &L->far;
+                            long k = a->n++;
+                            a->f[0][k] = xj[0]; a->f[1][k] = xj[1]; a->f[2][k] = xj[2];
+                            a->f[3][k] = t->m[j];
+                        }
+                        continue;
+                    }
+                    soa *a = &L->near;
                     long k = a->n++;
                     a->f[0][k] = xj[0]; a->f[1][k] = xj[1]; a->f[2][k] = xj[2];
                     a->f[3][k] = t->m[j];
-                    if (!out) {
-                        a->f[4][k] = hj; a->f[5][k] = hj > 0.0 ? 1.0 / hj : 0.0;
-                        L->nj[k] = j;
-                        if (hj < L->nhmin) L->nhmin = hj;
-                        if (hj > L->nhmax) L->nhmax = hj;
-                    }
+                    a->f[4][k] = hj; a->f[5][k] = hj > 0.0 ? 1.0 / hj : 0.0;
+                    L->nj[k] = j;
+                    if (hj < L->nhmin) L->nhmin = hj;
+                    if (hj > L->nhmax) L->nhmax = hj;
                 }
                 i = nd->next;
             } else {
@@ -171,7 +282,7 @@ static int walk_group(const rs_tree *t, const double *lo, const double *hi, doub
  * added to s[0] (potential) and s[1..3] (acceleration), per unit G:
  *   phi = -M/r - (1/2) r.Q.r / r^5
  *   a   = -M r/r^3 + Q.r/r^5 - (5/2) (r.Q.r) r / r^7,   r = x - com */
-static inline void node_terms(const soa *a, double tx, double ty, double tz, double *s)
+RS_INLINE void node_terms(const soa *a, double tx, double ty, double tz, double *s)
 {
     const double *cx = a->f[0], *cy = a->f[1], *cz = a->f[2], *cm = a->f[3];
     const double *q0 = a->f[4], *q1 = a->f[5], *q2 = a->f[6], *q3 = a->f[7],
@@ -198,32 +309,88 @@ static inline void node_terms(const soa *a, double tx, double ty, double tz, dou
     s[0] += p; s[1] += ax; s[2] += ay; s[3] += az;
 }
 
-/* Sum the interaction list (with the super-group's shared nodes) at one
- * target (x, softening hi, Morton index skip or -1).  Outputs potential and
- * acceleration per unit G. */
-RS_CLONES
-static void eval_target(const ilist *L, const soa *shared, const double *x, double hi,
-                        long skip, double *phi, double *acc)
+/* Newtonian point-mass terms of the particles in *a, as node_terms. */
+RS_INLINE void point_terms(const soa *a, double tx, double ty, double tz, double *s)
 {
-    const double tx = x[0], ty = x[1], tz = x[2];
-    double s[4] = {0.0, 0.0, 0.0, 0.0};
-    node_terms(shared, tx, ty, tz, s);
-    node_terms(&L->nodes, tx, ty, tz, s);
-    double p = s[0], ax = s[1], ay = s[2], az = s[3];
-    {   /* particles outside every kernel: Newtonian point masses */
-        const soa *a = &L->far;
-        const double *px = a->f[0], *py = a->f[1], *pz = a->f[2], *pm = a->f[3];
-        const long np = a->n;
+    const double *px = a->f[0], *py = a->f[1], *pz = a->f[2], *pm = a->f[3];
+    const long np = a->n;
+    double p = 0.0, ax = 0.0, ay = 0.0, az = 0.0;
+#pragma omp simd reduction(+:p, ax, ay, az)
+    for (long k = 0; k < np; k++) {
+        double dx = tx - px[k], dy = ty - py[k], dz = tz - pz[k];
+        double r2 = dx * dx + dy * dy + dz * dz;
+        double rinv = 1.0 / sqrt(r2);
+        double mr = pm[k] * rinv, mr3 = mr * rinv * rinv;
+        p -= mr;
+        ax -= mr3 * dx; ay -= mr3 * dy; az -= mr3 * dz;
+    }
+    s[0] += p; s[1] += ax; s[2] += ay; s[3] += az;
+}
+
+/* node_terms and point_terms of the single-precision lists (scaled units),
+ * added to s in the caller's units (per unit G). */
+RS_INLINE void fnode_terms(const fsoa *a, const fsoa *pts, const fscale *sc,
+                               const double *x, double *s)
+{
+    const float tx = (float)((x[0] - sc->o[0]) * sc->lsc), ty = (float)((x[1] - sc->o[1]) * sc->lsc),
+                tz = (float)((x[2] - sc->o[2]) * sc->lsc);
+    float p = 0.0f, ax = 0.0f, ay = 0.0f, az = 0.0f;
+    {
+        const float *cx = a->f[0], *cy = a->f[1], *cz = a->f[2], *cm = a->f[3];
+        const float *q0 = a->f[4], *q1 = a->f[5], *q2 = a->f[6], *q3 = a->f[7],
+                    *q4 = a->f[8], *q5 = a->f[9];
+        const long nn = a->n;
+#pragma omp simd reduction(+:p, ax, ay, az)
+        for (long k = 0; k < nn; k++) {
+            float dx = tx - cx[k], dy = ty - cy[k], dz = tz - cz[k];
+            float r2 = dx * dx + dy * dy + dz * dz;
+            float rinv = 1.0f / sqrtf(r2), rinv2 = rinv * rinv;
+            float mr = cm[k] * rinv;
+            float qx = q0[k] * dx + q1[k] * dy + q2[k] * dz;
+            float qy = q1[k] * dx + q3[k] * dy + q4[k] * dz;
+            float qz = q2[k] * dx + q4[k] * dy + q5[k] * dz;
+            float rqr = dx * qx + dy * qy + dz * qz;
+            float rinv5 = rinv2 * rinv2 * rinv;
+            float c = -(mr + 2.5f * rqr * rinv5) * rinv2;
+            p -= mr + 0.5f * rqr * rinv5;
+            ax += c * dx + qx * rinv5;
+            ay += c * dy + qy * rinv5;
+            az += c * dz + qz * rinv5;
+        }
+    }
+    if (pts) {
+        const float *px = pts->f[0], *py = pts->f[1], *pz = pts->f[2], *pm = pts->f[3];
+        const long np = pts->n;
 #pragma omp simd reduction(+:p, ax, ay, az)
         for (long k = 0; k < np; k++) {
-            double dx = tx - px[k], dy = ty - py[k], dz = tz - pz[k];
-            double r2 = dx * dx + dy * dy + dz * dz;
-            double rinv = 1.0 / sqrt(r2);
-            double mr = pm[k] * rinv, mr3 = mr * rinv * rinv;
+            float dx = tx - px[k], dy = ty - py[k], dz = tz - pz[k];
+            float r2 = dx * dx + dy * dy + dz * dz;
+            float rinv = 1.0f / sqrtf(r2);
+            float mr = pm[k] * rinv, mr3 = mr * rinv * rinv;
             p -= mr;
             ax -= mr3 * dx; ay -= mr3 * dy; az -= mr3 * dz;
         }
     }
+    double ps = sc->lsc / sc->msc, as = sc->lsc * ps;
+    s[0] += ps * (double)p; s[1] += as * (double)ax; s[2] += as * (double)ay;
+    s[3] += as * (double)az;
+}
+
+/* Sum the interaction list (with the super-group's shared nodes) at one
+ * target (x, softening hi, Morton index skip or -1).  Outputs potential and
+ * acceleration per unit G. */
+RS_CLONES
+static void eval_target(const ilist *L, const shlist *sh, const double *x, double hi,
+                        long skip, double *phi, double *acc)
+{
+    const double tx = x[0], ty = x[1], tz = x[2];
+    double s[4] = {0.0, 0.0, 0.0, 0.0};
+    fnode_terms(&sh->fnodes, NULL, &sh->sc, x, s);
+    fnode_terms(&L->fnodes, &L->ffar, &L->sc, x, s);
+    node_terms(&sh->nodes, tx, ty, tz, s);
+    node_terms(&L->nodes, tx, ty, tz, s);
+    point_terms(&L->far, tx, ty, tz, s);
+    double p = s[0], ax = s[1], ay = s[2], az = s[3];
     {   /* particles that may be softened: the pair law (thesis eqs.
          * 2.30-2.31, mean of the two kernel laws as rs_direct_gravity)
          * without branches, so that it vectorises; the own term skipped */
@@ -382,17 +549,17 @@ int rs_tree_gravity(const rs_tree *t, long nt, const double *tpos,
         }
     }
     const double inv_theta = 1.0 / theta;
+    const double mtot = t->nodes[0].mass;
     const double *X = self ? t->x : gx;
     const double *H = self ? t->h : gh;
 
 #pragma omp parallel
     {
         ilist L;
-        memset(&L, 0, sizeof L);
-        L.nodes.nf = 10; L.far.nf = 4; L.near.nf = 6;
-        soa shared;
+        ilist_init(&L);
+        shlist shared;
         memset(&shared, 0, sizeof shared);
-        shared.nf = 10;
+        shared.nodes.nf = 10; shared.fnodes.nf = 10;
         rs_idlist roots = {NULL, 0, 0};
         int st = RS_OK;
 #pragma omp for schedule(dynamic, 1)
@@ -400,11 +567,11 @@ int rs_tree_gravity(const rs_tree *t, long nt, const double *tpos,
             if (st != RS_OK) continue;
             double lo[3], hi[3];
             double hmax = target_box(X, H, gstart[sup[u]], gstart[sup[u + 1]], lo, hi);
-            st = walk_super(t, lo, hi, hmax, inv_theta, &shared, &roots);
+            st = walk_super(t, mtot, lo, hi, hmax, inv_theta, &shared, &roots);
             for (long g = sup[u]; g < sup[u + 1] && st == RS_OK; g++) {
                 long s0 = gstart[g], s1 = gstart[g + 1];
                 hmax = target_box(X, H, s0, s1, lo, hi);
-                st = walk_group(t, lo, hi, hmax, inv_theta, roots.j, roots.n, &L);
+                st = walk_group(t, mtot, lo, hi, hmax, inv_theta, roots.j, roots.n, &L);
                 if (st != RS_OK) break;
                 for (long s = s0; s < s1; s++) {
                     double p, a[3];
@@ -416,7 +583,7 @@ int rs_tree_gravity(const rs_tree *t, long nt, const double *tpos,
             }
         }
         ilist_free(&L);
-        soa_free(&shared);
+        soa_free(&shared.nodes); fsoa_free(&shared.fnodes);
         free(roots.j);
         if (st != RS_OK) {
 #pragma omp atomic write
