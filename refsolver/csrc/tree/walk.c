@@ -290,99 +290,72 @@ static int walk_group(const rs_tree *t, double mtot, const double *lo, const dou
     return RS_OK;
 }
 
-/* Newtonian monopole + quadrupole terms of the nodes in *a at (tx, ty, tz),
- * added to s[0] (potential) and s[1..3] (acceleration), per unit G:
+/* The far-field sums, written once for double and for float lists (T the
+ * type, SQRT its square root), accumulating into p, ax, ay, az per unit G:
+ * Newtonian monopole + quadrupole terms of the nodes in *A at (tx, ty, tz),
  *   phi = -M/r - (1/2) r.Q.r / r^5
- *   a   = -M r/r^3 + Q.r/r^5 - (5/2) (r.Q.r) r / r^7,   r = x - com */
-RS_INLINE void node_terms(const soa *a, double tx, double ty, double tz, double *s)
+ *   a   = -M r/r^3 + Q.r/r^5 - (5/2) (r.Q.r) r / r^7,   r = x - com,
+ * and point-mass terms of the particles in *A. */
+#define RS_NODE_SUM(T, SQRT, A, tx, ty, tz, p, ax, ay, az) do {                    \
+    const T *cx = (A)->f[0], *cy = (A)->f[1], *cz = (A)->f[2], *cm = (A)->f[3];   \
+    const T *q0 = (A)->f[4], *q1 = (A)->f[5], *q2 = (A)->f[6], *q3 = (A)->f[7],   \
+            *q4 = (A)->f[8], *q5 = (A)->f[9];                                     \
+    const long nn_ = (A)->n;                                                      \
+    _Pragma("omp simd reduction(+:p, ax, ay, az)")                                \
+    for (long k = 0; k < nn_; k++) {                                              \
+        T dx = tx - cx[k], dy = ty - cy[k], dz = tz - cz[k];                      \
+        T r2 = dx * dx + dy * dy + dz * dz;                                       \
+        T rinv = (T)1 / SQRT(r2), rinv2 = rinv * rinv;                            \
+        T mr = cm[k] * rinv;                                                      \
+        T qx = q0[k] * dx + q1[k] * dy + q2[k] * dz;                              \
+        T qy = q1[k] * dx + q3[k] * dy + q4[k] * dz;                              \
+        T qz = q2[k] * dx + q4[k] * dy + q5[k] * dz;                              \
+        T rqr = dx * qx + dy * qy + dz * qz;                                      \
+        T rinv5 = rinv2 * rinv2 * rinv;                                           \
+        T c = -(mr + (T)2.5 * rqr * rinv5) * rinv2;                               \
+        p -= mr + (T)0.5 * rqr * rinv5;                                           \
+        ax += c * dx + qx * rinv5;                                                \
+        ay += c * dy + qy * rinv5;                                                \
+        az += c * dz + qz * rinv5;                                                \
+    }                                                                             \
+} while (0)
+
+#define RS_POINT_SUM(T, SQRT, A, tx, ty, tz, p, ax, ay, az) do {                   \
+    const T *px = (A)->f[0], *py = (A)->f[1], *pz = (A)->f[2], *pm = (A)->f[3];   \
+    const long np_ = (A)->n;                                                      \
+    _Pragma("omp simd reduction(+:p, ax, ay, az)")                                \
+    for (long k = 0; k < np_; k++) {                                              \
+        T dx = tx - px[k], dy = ty - py[k], dz = tz - pz[k];                      \
+        T r2 = dx * dx + dy * dy + dz * dz;                                       \
+        T rinv = (T)1 / SQRT(r2);                                                 \
+        T mr = pm[k] * rinv, mr3 = mr * rinv * rinv;                              \
+        p -= mr;                                                                  \
+        ax -= mr3 * dx; ay -= mr3 * dy; az -= mr3 * dz;                           \
+    }                                                                             \
+} while (0)
+
+/* The double-precision nodes and particles at (tx, ty, tz), added to s[0]
+ * (potential) and s[1..3] (acceleration). */
+RS_INLINE void far_terms(const soa *nodes, const soa *pts, double tx, double ty, double tz,
+                         double *s)
 {
-    const double *cx = a->f[0], *cy = a->f[1], *cz = a->f[2], *cm = a->f[3];
-    const double *q0 = a->f[4], *q1 = a->f[5], *q2 = a->f[6], *q3 = a->f[7],
-                 *q4 = a->f[8], *q5 = a->f[9];
-    const long nn = a->n;
     double p = 0.0, ax = 0.0, ay = 0.0, az = 0.0;
-#pragma omp simd reduction(+:p, ax, ay, az)
-    for (long k = 0; k < nn; k++) {
-        double dx = tx - cx[k], dy = ty - cy[k], dz = tz - cz[k];
-        double r2 = dx * dx + dy * dy + dz * dz;
-        double rinv = 1.0 / sqrt(r2), rinv2 = rinv * rinv;
-        double mr = cm[k] * rinv;
-        double qx = q0[k] * dx + q1[k] * dy + q2[k] * dz;
-        double qy = q1[k] * dx + q3[k] * dy + q4[k] * dz;
-        double qz = q2[k] * dx + q4[k] * dy + q5[k] * dz;
-        double rqr = dx * qx + dy * qy + dz * qz;
-        double rinv5 = rinv2 * rinv2 * rinv;
-        double c = -(mr + 2.5 * rqr * rinv5) * rinv2;
-        p -= mr + 0.5 * rqr * rinv5;
-        ax += c * dx + qx * rinv5;
-        ay += c * dy + qy * rinv5;
-        az += c * dz + qz * rinv5;
-    }
+    RS_NODE_SUM(double, sqrt, nodes, tx, ty, tz, p, ax, ay, az);
+    if (pts) RS_POINT_SUM(double, sqrt, pts, tx, ty, tz, p, ax, ay, az);
     s[0] += p; s[1] += ax; s[2] += ay; s[3] += az;
 }
 
-/* Newtonian point-mass terms of the particles in *a, as node_terms. */
-RS_INLINE void point_terms(const soa *a, double tx, double ty, double tz, double *s)
+/* The same for single-precision lists (scaled units, sc) at x, added to s
+ * in the caller's units. */
+RS_INLINE void ffar_terms(const fsoa *nodes, const fsoa *pts, const fscale *sc,
+                          const double *x, double *s)
 {
-    const double *px = a->f[0], *py = a->f[1], *pz = a->f[2], *pm = a->f[3];
-    const long np = a->n;
-    double p = 0.0, ax = 0.0, ay = 0.0, az = 0.0;
-#pragma omp simd reduction(+:p, ax, ay, az)
-    for (long k = 0; k < np; k++) {
-        double dx = tx - px[k], dy = ty - py[k], dz = tz - pz[k];
-        double r2 = dx * dx + dy * dy + dz * dz;
-        double rinv = 1.0 / sqrt(r2);
-        double mr = pm[k] * rinv, mr3 = mr * rinv * rinv;
-        p -= mr;
-        ax -= mr3 * dx; ay -= mr3 * dy; az -= mr3 * dz;
-    }
-    s[0] += p; s[1] += ax; s[2] += ay; s[3] += az;
-}
-
-/* node_terms and point_terms of the single-precision lists (scaled units),
- * added to s in the caller's units (per unit G). */
-RS_INLINE void fnode_terms(const fsoa *a, const fsoa *pts, const fscale *sc,
-                               const double *x, double *s)
-{
-    const float tx = (float)((x[0] - sc->o[0]) * sc->lsc), ty = (float)((x[1] - sc->o[1]) * sc->lsc),
+    const float tx = (float)((x[0] - sc->o[0]) * sc->lsc),
+                ty = (float)((x[1] - sc->o[1]) * sc->lsc),
                 tz = (float)((x[2] - sc->o[2]) * sc->lsc);
     float p = 0.0f, ax = 0.0f, ay = 0.0f, az = 0.0f;
-    {
-        const float *cx = a->f[0], *cy = a->f[1], *cz = a->f[2], *cm = a->f[3];
-        const float *q0 = a->f[4], *q1 = a->f[5], *q2 = a->f[6], *q3 = a->f[7],
-                    *q4 = a->f[8], *q5 = a->f[9];
-        const long nn = a->n;
-#pragma omp simd reduction(+:p, ax, ay, az)
-        for (long k = 0; k < nn; k++) {
-            float dx = tx - cx[k], dy = ty - cy[k], dz = tz - cz[k];
-            float r2 = dx * dx + dy * dy + dz * dz;
-            float rinv = 1.0f / sqrtf(r2), rinv2 = rinv * rinv;
-            float mr = cm[k] * rinv;
-            float qx = q0[k] * dx + q1[k] * dy + q2[k] * dz;
-            float qy = q1[k] * dx + q3[k] * dy + q4[k] * dz;
-            float qz = q2[k] * dx + q4[k] * dy + q5[k] * dz;
-            float rqr = dx * qx + dy * qy + dz * qz;
-            float rinv5 = rinv2 * rinv2 * rinv;
-            float c = -(mr + 2.5f * rqr * rinv5) * rinv2;
-            p -= mr + 0.5f * rqr * rinv5;
-            ax += c * dx + qx * rinv5;
-            ay += c * dy + qy * rinv5;
-            az += c * dz + qz * rinv5;
-        }
-    }
-    if (pts) {
-        const float *px = pts->f[0], *py = pts->f[1], *pz = pts->f[2], *pm = pts->f[3];
-        const long np = pts->n;
-#pragma omp simd reduction(+:p, ax, ay, az)
-        for (long k = 0; k < np; k++) {
-            float dx = tx - px[k], dy = ty - py[k], dz = tz - pz[k];
-            float r2 = dx * dx + dy * dy + dz * dz;
-            float rinv = 1.0f / sqrtf(r2);
-            float mr = pm[k] * rinv, mr3 = mr * rinv * rinv;
-            p -= mr;
-            ax -= mr3 * dx; ay -= mr3 * dy; az -= mr3 * dz;
-        }
-    }
+    RS_NODE_SUM(float, sqrtf, nodes, tx, ty, tz, p, ax, ay, az);
+    if (pts) RS_POINT_SUM(float, sqrtf, pts, tx, ty, tz, p, ax, ay, az);
     double ps = sc->lsc / sc->msc, as = sc->lsc * ps;
     s[0] += ps * (double)p; s[1] += as * (double)ax; s[2] += as * (double)ay;
     s[3] += as * (double)az;
@@ -397,11 +370,10 @@ static void eval_target(const ilist *L, const shlist *sh, const double *x, doubl
 {
     const double tx = x[0], ty = x[1], tz = x[2];
     double s[4] = {0.0, 0.0, 0.0, 0.0};
-    fnode_terms(&sh->fnodes, NULL, &sh->sc, x, s);
-    fnode_terms(&L->fnodes, &L->ffar, &L->sc, x, s);
-    node_terms(&sh->nodes, tx, ty, tz, s);
-    node_terms(&L->nodes, tx, ty, tz, s);
-    point_terms(&L->far, tx, ty, tz, s);
+    ffar_terms(&sh->fnodes, NULL, &sh->sc, x, s);
+    ffar_terms(&L->fnodes, &L->ffar, &L->sc, x, s);
+    far_terms(&sh->nodes, NULL, tx, ty, tz, s);
+    far_terms(&L->nodes, &L->far, tx, ty, tz, s);
     double p = s[0], ax = s[1], ay = s[2], az = s[3];
     {   /* particles that may be softened: the pair law (thesis eqs.
          * 2.30-2.31, mean of the two kernel laws as rs_direct_gravity)
