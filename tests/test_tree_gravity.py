@@ -169,6 +169,22 @@ def test_close_source_of_a_wide_group_is_summed_in_double_precision():
     assert abs(phi[0] / phi_d[0] - 1) < 1e-9
 
 
+def test_very_distant_targets_keep_their_far_field():
+    """Targets 1e13 system sizes away: in single precision (units of the
+    root cell) r^-3 is in the float underflow range and loses digits (1e-8
+    here without the guard), so entries beyond 1e6 root cells are summed in
+    double and the result equals direct summation to round-off."""
+    rng = np.random.default_rng(23)
+    x = uniform_sphere(3000, rng)
+    m = rng.random(3000)
+    d = np.array([[1e13, 0.0, 0.0], [1e13, 1.0, 0.0], [1e13, 0.0, 2.0]])
+    phi, acc = refsolver.tree_gravity(x, m, 0.01, targets=d)
+    phi_d, acc_d = refsolver.direct_gravity(x, m, 0.01, targets=d)
+    print("distant targets: rel. errors", rel_err(acc, acc_d), phi / phi_d - 1)
+    assert np.all(rel_err(acc, acc_d) < 1e-9)
+    np.testing.assert_allclose(phi, phi_d, rtol=1e-9)
+
+
 def test_variable_softening_and_set_softening():
     rng = np.random.default_rng(5)
     n = 5000

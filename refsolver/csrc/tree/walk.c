@@ -104,7 +104,8 @@ static void fsoa_free(fsoa *a) { for (int k = 0; k < a->nf; k++) free(a->f[k]); 
  * in units of the total mass M and its quadrupole in M L^2, so that every
  * value is of order one or less whatever the caller's units.  It is used
  * only if the distance d from its centre of mass to the box is at least
- * diam/RS_FLOAT_RATIO (diam = the box's diagonal) and at least 1e-6 L: the
+ * diam/RS_FLOAT_RATIO (diam = the box's diagonal), at least 1e-6 L and at
+ * most 1e6 L (beyond, r^-3 would approach the float underflow): the
  * separation target - source, formed from two single-precision offsets of
  * size <= d + diam, is then exact to 1.5 RS_FLOAT_RATIO + 1 = 13 float
  * roundings (8e-7) relative to itself, and r^-5 of the quadrupole stays
@@ -113,7 +114,7 @@ static void fsoa_free(fsoa *a) { for (int k = 0; k < a->nf; k++) free(a->f[k]); 
 #define RS_FLOAT_RATIO 8.0
 
 /* Scales and origin of the single-precision lists. */
-typedef struct { double o[3], lsc, msc, dmin2; } fscale;
+typedef struct { double o[3], lsc, msc, dmin2, dmax2; } fscale;
 
 /* The interaction list of one group.  The super-group's shared nodes are
  * kept apart (shared lists, with their own origin). */
@@ -154,6 +155,7 @@ static double set_fscale(const rs_tree *t, double mtot, const double *lo, const 
     sc->lsc = 1.0 / t->rsize;
     sc->msc = mtot > 0.0 ? 1.0 / mtot : 1.0;
     sc->dmin2 = 1e-12 * t->rsize * t->rsize;
+    sc->dmax2 = 1e12 * t->rsize * t->rsize;
     return sqrt(d2);
 }
 
@@ -161,7 +163,8 @@ static double set_fscale(const rs_tree *t, double mtot, const double *lo, const 
  * summed in single precision (see RS_FLOAT_RATIO). */
 static inline int float_ok(double d2, double diam, const fscale *sc)
 {
-    return d2 >= sc->dmin2 && d2 * (RS_FLOAT_RATIO * RS_FLOAT_RATIO) >= diam * diam;
+    return d2 >= sc->dmin2 && d2 <= sc->dmax2
+           && d2 * (RS_FLOAT_RATIO * RS_FLOAT_RATIO) >= diam * diam;
 }
 
 static int push_node(soa *a, const rs_node *nd)
