@@ -66,33 +66,23 @@
 typedef struct { double *f[10]; long n, cap; int nf; } soa;
 typedef struct { float *f[10]; long n, cap; int nf; } fsoa;
 
-static int soa_reserve(soa *a, long need)
-{
-    if (need <= a->cap) return RS_OK;
-    long nc = a->cap ? a->cap : 256;
-    while (nc < need) nc *= 2;
-    for (int k = 0; k < a->nf; k++) {
-        double *p = (double *)realloc(a->f[k], (size_t)nc * sizeof(double));
-        if (!p) return RS_ENOMEM;
-        a->f[k] = p;
-    }
-    a->cap = nc;
-    return RS_OK;
+/* Room for `need` entries in every field of a (doubling). */
+#define RS_SOA_RESERVE(NAME, SOA, T)                                              \
+static int NAME(SOA *a, long need)                                                \
+{                                                                                 \
+    if (need <= a->cap) return RS_OK;                                             \
+    long nc = a->cap ? a->cap : 256;                                              \
+    while (nc < need) nc *= 2;                                                    \
+    for (int k = 0; k < a->nf; k++) {                                             \
+        T *p = (T *)realloc(a->f[k], (size_t)nc * sizeof(T));                     \
+        if (!p) return RS_ENOMEM;                                                 \
+        a->f[k] = p;                                                              \
+    }                                                                             \
+    a->cap = nc;                                                                  \
+    return RS_OK;                                                                 \
 }
-
-static int fsoa_reserve(fsoa *a, long need)
-{
-    if (need <= a->cap) return RS_OK;
-    long nc = a->cap ? a->cap : 256;
-    while (nc < need) nc *= 2;
-    for (int k = 0; k < a->nf; k++) {
-        float *p = (float *)realloc(a->f[k], (size_t)nc * sizeof(float));
-        if (!p) return RS_ENOMEM;
-        a->f[k] = p;
-    }
-    a->cap = nc;
-    return RS_OK;
-}
+RS_SOA_RESERVE(soa_reserve, soa, double)
+RS_SOA_RESERVE(fsoa_reserve, fsoa, float)
 
 static void soa_free(soa *a) { for (int k = 0; k < a->nf; k++) free(a->f[k]); }
 static void fsoa_free(fsoa *a) { for (int k = 0; k < a->nf; k++) free(a->f[k]); }
