@@ -134,9 +134,9 @@ static void ilist_free(ilist *L)
 }
 
 /* Origin and scales for a box [lo, hi]; returns its diagonal. */
-static double set_fscale(const rs_tree *t, double mtot, const double *lo, const double *hi,
-                         fscale *sc)
+static double set_fscale(const rs_tree *t, const double *lo, const double *hi, fscale *sc)
 {
+    const double mtot = t->nodes[0].mass;     /* the root's */
     double d2 = 0.0;
     for (int k = 0; k < 3; k++) {
         sc->o[k] = 0.5 * (lo[k] + hi[k]);
@@ -178,13 +178,21 @@ static int push_fnode(fsoa *a, const rs_node *nd, const fscale *sc)
     return RS_OK;
 }
 
+/* An accepted node at squared distance dc2 from a box of diagonal diam: to
+ * the single-precision list if that is safe, else to the double one. */
+static int push_accepted(soa *d, fsoa *f, const rs_node *nd, double dc2, double diam,
+                         const fscale *sc)
+{
+    return float_ok(dc2, diam, sc) ? push_fnode(f, nd, sc) : push_node(d, nd);
+}
+
 /* Shared walk of a super-group with box [lo, hi], largest target softening
  * gh: accepted nodes go to *sh, nodes its groups must decide to *roots. */
-static int walk_super(const rs_tree *t, double mtot, const double *lo, const double *hi,
-                      double gh, double inv_theta, shlist *sh, rs_idlist *roots)
+static int walk_super(const rs_tree *t, const double *lo, const double *hi, double gh,
+                      double inv_theta, shlist *sh, rs_idlist *roots)
 {
     sh->nodes.n = sh->fnodes.n = 0; roots->n = 0;
-    double diam = set_fscale(t, mtot, lo, hi, &sh->sc);
+    double diam = set_fscale(t, lo, hi, &sh->sc);
     long i = 0;
     while (i < t->nnodes) {
         const rs_node *nd = &t->nodes[i];
@@ -193,9 +201,8 @@ static int walk_super(const rs_tree *t, double mtot, const double *lo, const dou
         double bb = rs_box_box_d2(lo, hi, nd->bmin, nd->bmax);
         double dc2 = rs_box_point_d2(lo, hi, nd->com);
         if (bb > hs * hs && bb > 0.0 && dc2 > ro * ro) {
-            int st = float_ok(dc2, diam, &sh->sc) ? push_fnode(&sh->fnodes, nd, &sh->sc)
-                                                  : push_node(&sh->nodes, nd);
-            if (st) return RS_ENOMEM;
+            if (push_accepted(&sh->nodes, &sh->fnodes, nd, dc2, diam, &sh->sc))
+                return RS_ENOMEM;
             i = nd->next;
         } else if (!nd->leaf && sqrt(dc2) + diam <= ro) {
             i++;                                    /* opened by every group */
@@ -209,13 +216,13 @@ static int walk_super(const rs_tree *t, double mtot, const double *lo, const dou
 
 /* Walk of one group with box [lo, hi], largest target softening gh, over the
  * subtrees roots[0..nr) (opening criterion in the file header). */
-static int walk_group(const rs_tree *t, double mtot, const double *lo, const double *hi,
-                      double gh, double inv_theta, const long *roots, long nr, ilist *L)
+static int walk_group(const rs_tree *t, const double *lo, const double *hi, double gh,
+                      double inv_theta, const long *roots, long nr, ilist *L)
 {
     L->nodes.n = L->fnodes.n = L->far.n = L->ffar.n = L->near.n = 0;
     L->nhmin = HUGE_VAL; L->nhmax = -HUGE_VAL;
     const fscale *sc = &L->sc;
-    double diam = set_fscale(t, mtot, lo, hi, &L->sc);
+    double diam = set_fscale(t, lo, hi, &L->sc);
     for (long r = 0; r < nr; r++) {
         long i = roots[r], end = t->nodes[roots[r]].next;
         while (i < end) {
@@ -232,9 +239,7 @@ static int walk_group(const rs_tree *t, double mtot, const double *lo, const dou
             int clear = bb > hs * hs && bb > 0.0;  /* no kernel overlap, disjoint */
             double dc2 = clear ? rs_box_point_d2(lo, hi, nd->com) : 0.0;
             if (clear && dc2 > ro * ro) {
-                int st = float_ok(dc2, diam, sc) ? push_fnode(&L->fnodes, nd, sc)
-                                                 : push_node(&L->nodes, nd);
-                if (st) return RS_ENOMEM;
+                if (push_accepted(&L->nodes, &L->fnodes, nd, dc2, diam, sc)) return RS_ENOMEM;
                 i = nd->next;
             } else if (nd->leaf) {
                 if (soa_reserve(&L->far, L->far.n + nd->count)
@@ -526,7 +531,6 @@ int rs_tree_gravity(const rs_tree *t, long nt, const double *tpos,
         }
     }
     const double inv_theta = 1.0 / theta;
-    const double mtot = t->nodes[0].mass;
     const double *X = self ? t->x : gx;
     const double *H = self ? t->h : gh;
 
@@ -534,9 +538,7 @@ int rs_tree_gravity(const rs_tree *t, long nt, const double *tpos,
     {
         ilist L;
         ilist_init(&L);
-        shlist shared;
-        memset(&shared, 0, sizeof shared);
-        shared.nodes.nf = 10; shared.fnodes.nf = 10;
+        shlist shared = {.nodes.nf = 10, .fnodes.nf = 10};
         rs_idlist roots = {NULL, 0, 0};
         int st = RS_OK;
 #pragma omp for schedule(dynamic, 1)
@@ -544,11 +546,11 @@ int rs_tree_gravity(const rs_tree *t, long nt, const double *tpos,
             if (st != RS_OK) continue;
             double lo[3], hi[3];
             double hmax = target_box(X, H, gstart[sup[u]], gstart[sup[u + 1]], lo, hi);
-            st = walk_super(t, mtot, lo, hi, hmax, inv_theta, &shared, &roots);
+            st = walk_super(t, lo, hi, hmax, inv_theta, &shared, &roots);
             for (long g = sup[u]; g < sup[u + 1] && st == RS_OK; g++) {
                 long s0 = gstart[g], s1 = gstart[g + 1];
                 hmax = target_box(X, H, s0, s1, lo, hi);
-                st = walk_group(t, mtot, lo, hi, hmax, inv_theta, roots.j, roots.n, &L);
+                st = walk_group(t, lo, hi, hmax, inv_theta, roots.j, roots.n, &L);
                 if (st != RS_OK) break;
                 for (long s = s0; s < s1; s++) {
                     double p, a[3];
