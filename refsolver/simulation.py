@@ -30,9 +30,9 @@ from .integrator import Integrator
 from .params import ParameterError, SimParams
 from .state import State
 
-__all__ = ["EventRecorder", "RunError", "RunResult", "SimProgress", "find_snapshots",
-           "load_run", "load_state", "run", "run_physics", "snapshot_name",
-           "state_snapshot"]
+__all__ = ["EventRecorder", "ResumePoint", "RunError", "RunResult", "SimProgress",
+           "check_problem", "find_resume_point", "find_runs", "find_snapshots", "load_run",
+           "load_state", "run", "run_physics", "snapshot_name", "state_snapshot"]
 
 CODE_NAME = "refsolver"
 #: Prefix of the snapshot columns holding the integrator memory.
@@ -42,7 +42,44 @@ GRID_TOL = 1e-9
 
 
 class RunError(ClustertraceError, RuntimeError):
-    """A run cannot start or continue (bad input, existing output, ...)."""
+    """A run cannot start or continue (bad input, existing output, ...).
+
+    Parameters
+    ----------
+    message : str
+        The message for a Python caller; it names `run`'s keywords
+        (``resume=True``, ``overwrite=True``, ...).
+    cli_message : str, optional
+        The same advice for a command-line user, naming the options of
+        ``clustertrace simulate`` (``--resume``, ``--overwrite``, ...)
+        instead; default ``message``.  `workflows.simulate_cmd` shows it.
+    """
+
+    def __init__(self, message, cli_message=None):
+        super().__init__(message)
+        self.cli_message = message if cli_message is None else cli_message
+
+
+#: How a message names an option: to a Python caller of `run`, and on the
+#: command line (``clustertrace simulate``).
+OPTION_NAMES = {
+    "python": {"resume": "resume=True", "overwrite": "overwrite=True",
+               "restart": "restart=PATH", "prefix": "params.output.prefix"},
+    "cli": {"resume": "--resume", "overwrite": "--overwrite",
+            "restart": "--restart SNAP", "prefix": "--set output.prefix=NAME"},
+}
+
+
+def _run_error(template, **values) -> RunError:
+    """A `RunError` from ``template``, its options named both ways.
+
+    ``template`` is a `str.format` string whose fields are the keys of
+    `OPTION_NAMES` (``{resume}``, ...) and of ``values`` (paths, counts: put
+    there, not into the template, so braces in a folder name are harmless).
+    """
+    python, cli = (template.format(**OPTION_NAMES[style], **values)
+                   for style in ("python", "cli"))
+    return RunError(python, cli)
 
 
 # ------------------------------------------------------------------ events
@@ -212,6 +249,165 @@ def find_snapshots(out_dir, prefix="snap") -> list[tuple[int, str]]:
     return sorted(found)
 
 
+#: A snapshot file name ``{prefix}_{k:05d}.h5``; hidden files (the temporary
+#: files of a write in progress, `clustertrace.io.ctformat.write_snapshot`)
+#: never match.
+SNAPSHOT_NAME = re.compile(r"(?P<prefix>[^.].*)_(?P<k>\d{5})\.h5")
+
+
+def find_runs(out_dir) -> dict[str, list[tuple[int, str]]]:
+    """The snapshot series in ``out_dir``, by prefix.
+
+    Parameters
+    ----------
+    out_dir : str or os.PathLike
+        A run's output folder; a missing folder (or a file) holds no series.
+
+    Returns
+    -------
+    dict
+        ``{prefix: [(k, path), ...]}`` of every file ``{prefix}_NNNNN.h5``,
+        prefixes in alphabetical order, each list by k (as `find_snapshots`
+        gives it for that prefix).  The files are not opened.
+    """
+    out_dir = os.fspath(out_dir)
+    try:
+        names = os.listdir(out_dir)
+    except (FileNotFoundError, NotADirectoryError):
+        return {}
+    runs: dict[str, list[tuple[int, str]]] = {}
+    for name in names:
+        m = SNAPSHOT_NAME.fullmatch(name)
+        path = os.path.join(out_dir, name)
+        if m and os.path.isfile(path):
+            runs.setdefault(m["prefix"], []).append((int(m["k"]), path))
+    return {prefix: sorted(runs[prefix]) for prefix in sorted(runs)}
+
+
+@dataclass
+class ResumePoint:
+    """The snapshot a resumed run continues from (`find_resume_point`).
+
+    Attributes
+    ----------
+    path : str
+        The snapshot file.
+    index : int
+        Its output number k.
+    state : State
+        Its state, with the integrator memory.
+    params : SimParams
+        The run's parameters, as stored in the snapshot.
+    meta : dict
+        Its metadata (``problem``, ``step``, ...).
+    skipped : list of str
+        Later files of the series that are not complete refsolver snapshots.
+    """
+
+    path: str
+    index: int
+    state: State
+    params: SimParams
+    meta: dict
+    skipped: list = field(default_factory=list)
+
+
+def _one_prefix(out_dir, runs) -> str | None:
+    """The prefix of the only series in ``out_dir``; None if there is none."""
+    if len(runs) > 1:
+        listing = ", ".join(f"{p}_*.h5 ({len(v)} file(s))" for p, v in runs.items())
+        raise _run_error("{out} holds snapshots of {n} runs: {listing}; choose one with "
+                         "{prefix} (or continue from a file with {restart})",
+                         out=out_dir, n=len(runs), listing=listing)
+    return next(iter(runs), None)
+
+
+def _check_name(path, k, prefix, params, meta):
+    """The file name must be the one the snapshot's own run gave it."""
+    own = snapshot_name(params.output.prefix, meta.get("output_index", k))
+    if own != snapshot_name(prefix, k):
+        raise _run_error("{path}: its run wrote it as {own} (stored output.prefix = "
+                         "{stored!r}, output {index}); rename it back to {own}, or continue "
+                         "from it with {restart}", path=path, own=own,
+                         stored=params.output.prefix, index=meta.get("output_index", k))
+
+
+def find_resume_point(out_dir, prefix=None) -> ResumePoint | None:
+    """The last complete snapshot of the run in ``out_dir``: where to resume.
+
+    Parameters
+    ----------
+    out_dir : str or os.PathLike
+        The run's output folder.
+    prefix : str, optional
+        The run's ``output.prefix``.  Default: the folder decides, i.e. the
+        prefix of the one series of ``{prefix}_NNNNN.h5`` files it holds.
+
+    Returns
+    -------
+    ResumePoint or None
+        The highest-numbered file of the series that reads as a refsolver
+        snapshot, with its stored state and parameters.  Files that do not
+        (truncated, not refsolver's) are skipped; a killed write leaves only
+        a hidden temporary file, which is never considered.  None if the
+        folder holds no snapshot of the series or none of them is complete.
+
+    Raises
+    ------
+    RunError
+        ``prefix`` is None and the folder holds series of several prefixes
+        (the message names them), or the resume point's stored prefix or
+        output index disagrees with its file name (a renamed file).
+    """
+    out_dir = os.fspath(out_dir)
+    runs = find_runs(out_dir)
+    if prefix is None:
+        prefix = _one_prefix(out_dir, runs)
+    skipped = []
+    for k, path in reversed(runs.get(prefix, [])):
+        try:
+            state, params, meta = load_run(path)
+        except (ClustertraceError, OSError, KeyError, ValueError):
+            skipped.append(path)  # incomplete or foreign: an older complete one is used
+            continue
+        _check_name(path, k, prefix, params, meta)
+        return ResumePoint(path, k, state, params, meta, skipped)
+    return None
+
+
+def check_problem(meta, problem, path):
+    """Check that a snapshot belongs to a run of ``problem``.
+
+    Parameters
+    ----------
+    meta : dict
+        The snapshot's metadata (`load_run`); its ``problem`` may be None
+        (a run of a bare `State`), which matches any problem.
+    problem : str
+        A problem name; aliases (`refsolver.problems.ALIASES`, e.g.
+        ``spiral-arm``) name the problem they stand for.
+    path : str
+        The snapshot, for the message.
+
+    Raises
+    ------
+    RunError
+        The snapshot is of another problem.
+    """
+    stored = meta.get("problem")
+    if stored is None or _canonical(stored) == _canonical(problem):
+        return
+    raise RunError(f"{path} is a snapshot of problem {stored!r}, not {problem!r}")
+
+
+def _canonical(name):
+    try:
+        from .problems import ALIASES  # lazy: optional module
+    except ImportError:
+        return name
+    return ALIASES.get(name, name)
+
+
 def _py(v):
     """A JSON-exact Python scalar (floats keep every bit through repr)."""
     if isinstance(v, (bool, np.bool_)):
@@ -372,20 +568,30 @@ def _output_grid(params, t0):
     return k0, k_end
 
 
+def _requested_prefix(problem_or_state, params):
+    """The prefix a resume looks for; None: whatever the folder holds."""
+    if params is not None:
+        return params.output.prefix
+    if problem_or_state is None or isinstance(problem_or_state, str):
+        return None  # a name: the folder's run, checked to be of that problem
+    if isinstance(problem_or_state, State):
+        return SimParams().output.prefix  # the prefix a fresh run would write
+    own = getattr(problem_or_state, "params", None)
+    return own.output.prefix if own is not None else None
+
+
 def _resolve_start(problem_or_state, params, out_dir, restart, resume):
-    """(state, params, problem name, k0 or None, restarted_from)."""
+    """(state, params, problem name, restarted_from)."""
     if restart is not None and resume:
-        raise RunError("give either restart=PATH or resume=True, not both")
+        raise RunError("give either restart=PATH or resume=True, not both",
+                       "give either --restart SNAP or --resume, not both")
     if resume:
-        prefix = (params.output.prefix if params is not None
-                  else getattr(getattr(problem_or_state, "params", None), "output",
-                               SimParams().output).prefix)
-        for _, path in reversed(find_snapshots(out_dir, prefix)):
-            try:
-                state, snap_params, meta = load_run(path)
-            except (ClustertraceError, OSError, KeyError, ValueError):
-                continue  # unreadable: an older complete one is used
-            return state, params or snap_params, meta.get("problem"), path
+        point = find_resume_point(out_dir, _requested_prefix(problem_or_state, params))
+        if point is not None:
+            if isinstance(problem_or_state, str):
+                check_problem(point.meta, problem_or_state, point.path)
+            return (point.state, params or point.params, point.meta.get("problem"),
+                    point.path)
     elif restart is not None:
         state, snap_params, meta = load_run(restart)
         return state, params or snap_params, meta.get("problem"), os.fspath(restart)
@@ -467,6 +673,17 @@ def run_physics(params: SimParams, hooks=(), dt_limiters=()) -> tuple[list, list
     return hooks, dt_limiters
 
 
+def _existing_output(out_dir, prefix, count, resumed) -> RunError:
+    """The error of a fresh run into a folder that holds its snapshots."""
+    values = dict(out=out_dir, n=count, prefix_=prefix)
+    if resumed:  # asked to resume, but no file of the series could be read
+        return _run_error("{out} holds {n} snapshot(s) {prefix_}_*.h5 but none is a "
+                          "complete refsolver snapshot to continue from; pass {overwrite} "
+                          "to replace them with a fresh run", **values)
+    return _run_error("{out} already holds {n} snapshot(s) {prefix_}_*.h5; pass {resume} "
+                      "to continue the run or {overwrite} to replace them", **values)
+
+
 def run(problem_or_state=None, params: SimParams | None = None, out_dir=".", *,
         progress=True, restart=None, resume=False, hooks=(), physics=None,
         recorder: EventRecorder | None = None, overwrite=False, energies=True,
@@ -490,8 +707,11 @@ def run(problem_or_state=None, params: SimParams | None = None, out_dir=".", *,
     restart : str, optional
         Continue from this snapshot (its output index k; writes k+1, ...).
     resume : bool
-        Continue from the last complete snapshot in ``out_dir``; start fresh
-        if there is none.
+        Continue from the last complete snapshot in ``out_dir``
+        (`find_resume_point`) of the series named by ``params.output.prefix``,
+        else by the Problem's prefix; with only a problem name (checked
+        against the snapshot's) or nothing, of the one series the folder
+        holds.  Start fresh if there is none.
     hooks : sequence of callables
         ``hook(state, derivs, t)`` after every smallest-bin substep (sink
         creation/accretion).  A hook with an ``attach(recorder)`` method is
@@ -527,7 +747,8 @@ def run(problem_or_state=None, params: SimParams | None = None, out_dir=".", *,
     ParameterError
         Invalid parameters (e.g. t_end not a multiple of dt_out).
     RunError
-        Nothing to run, or existing snapshots without ``overwrite``.
+        Nothing to run, or existing snapshots without ``overwrite``; its
+        ``cli_message`` names the command-line options instead of keywords.
     """
     wall0 = time.perf_counter()
     out_dir = os.fspath(out_dir)
@@ -549,9 +770,7 @@ def run(problem_or_state=None, params: SimParams | None = None, out_dir=".", *,
     if restarted is None:
         old = find_snapshots(out_dir, params.output.prefix)
         if old and not overwrite:
-            raise RunError(f"{out_dir} already holds {len(old)} snapshot(s) "
-                           f"{params.output.prefix}_*.h5; pass resume=True to continue "
-                           "the run or overwrite=True to replace them")
+            raise _existing_output(out_dir, params.output.prefix, len(old), resume)
         for _, path in old:
             os.unlink(path)
         integ.initialize(state)

@@ -275,7 +275,7 @@ def test_cli_simulate_run_restart_resume(tmp_path, fake_modules, capsys):
     capsys.readouterr()
     assert main(["simulate", "ring", "--out", str(out), "--set", "output.prefix=ring",
                  "--quiet"]) == 2  # a fresh run would clobber the series
-    assert "resume=True to continue" in capsys.readouterr().err
+    assert "--resume to continue" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("opt, msg", [

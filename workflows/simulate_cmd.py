@@ -5,12 +5,15 @@ one table per section as in `refsolver.params`), then ``--set
 section.key=value`` options (values parsed as TOML, as in
 `workflows.config`; a bare word is a string), then ``--t-end``.  With
 ``--restart SNAP`` or ``--resume`` the base is the snapshot's stored
-parameters instead of the problem's.  Nothing from refsolver is imported
-until the command runs.
+parameters instead of the problem's; ``--resume`` finds the last complete
+snapshot of the one run in ``--out`` from the files there, whatever its
+prefix (`refsolver.simulation.find_resume_point`).  Nothing from refsolver
+is imported until the command runs.
 """
 from __future__ import annotations
 
 import os
+import sys
 
 try:  # Python >= 3.11
     import tomllib
@@ -104,33 +107,84 @@ def _apply(params, layers):
     return params
 
 
-def run(args) -> int:
-    """Run the ``simulate`` command; returns the exit status (0 on success)."""
-    from refsolver import simulation as sim
+def _explicit_prefix(layers):
+    """``output.prefix`` if ``--params`` or ``--set`` give it, else None."""
     from refsolver.params import SimParams
-    layers = _overrides(args)
+    if not any("output.prefix" in ov for _, ov in layers):
+        return None
+    return _apply(SimParams(), layers).output.prefix
+
+
+def _start(args, layers):
+    """Where the run continues (``--restart`` / ``--resume``), or None for a fresh run.
+
+    ``--resume`` takes the last complete snapshot of the run in ``--out``
+    (`refsolver.simulation.find_resume_point`): the one series of
+    ``{prefix}_NNNNN.h5`` there, or the series of the ``output.prefix``
+    given with ``--params`` / ``--set``.
+
+    Returns
+    -------
+    tuple or None
+        ``(path, stored parameters, metadata)`` of the snapshot.
+    """
+    from refsolver import simulation as sim
     if args.restart and args.resume:
         raise sim.RunError("give either --restart SNAP or --resume, not both")
-    start = args.restart
-    if args.resume:
-        prefix = _apply(SimParams(), layers).output.prefix
-        found = sim.find_snapshots(args.out, prefix)
-        start = found[-1][1] if found else None
+    if args.restart:
+        _, params, meta = sim.load_run(args.restart)
+        return args.restart, params, meta
+    if not args.resume:
+        return None
+    point = sim.find_resume_point(args.out, _explicit_prefix(layers))
+    if point is None:
+        return None
+    for path in point.skipped:
+        print(f"simulate: {path} is not a complete refsolver snapshot; resuming from "
+              f"{point.path}", file=sys.stderr)
+    return point.path, point.params, point.meta
+
+
+def _continue(args, layers, start):
+    """Continue the run of snapshot ``start`` = (path, stored parameters, metadata)."""
+    from refsolver import simulation as sim
+    path, snap_params, meta = start
+    sim.check_problem(meta, args.problem, path)
+    params = _apply(snap_params, layers)
+    return sim.run(None, params, args.out, restart=path, progress=not args.quiet)
+
+
+def _fresh(args, layers):
+    """A new run of the named problem (also ``--resume`` with nothing to resume)."""
+    from refsolver import simulation as sim
+    from refsolver.params import SimParams
+    from refsolver.problems import make_problem
+    seed = _apply(SimParams(), layers).output.seed
+    problem = make_problem(args.problem, n=args.n, seed=seed)
+    params = _apply(problem.params, layers)
+    return sim.run(problem, params, args.out, progress=not args.quiet,
+                   resume=args.resume, overwrite=args.overwrite)
+
+
+def run(args) -> int:
+    """Run the ``simulate`` command; returns the exit status (0 on success).
+
+    Raises
+    ------
+    refsolver.simulation.RunError
+        The run cannot start; the message names this command's options
+        (``--resume``, ``--overwrite``), not `refsolver.simulation.run`'s
+        keywords.
+    """
+    from refsolver import simulation as sim
+    layers = _overrides(args)
     try:
-        if start is not None:
-            _, snap_params, meta = sim.load_run(start)
-            if meta.get("problem") not in (None, args.problem):
-                raise sim.RunError(f"{start} is a snapshot of problem "
-                                   f"{meta.get('problem')!r}, not {args.problem!r}")
-            params = _apply(snap_params, layers)
-            res = sim.run(None, params, args.out, restart=start, progress=not args.quiet)
-        else:
-            from refsolver.problems import make_problem
-            seed = _apply(SimParams(), layers).output.seed
-            problem = make_problem(args.problem, n=args.n, seed=seed)
-            params = _apply(problem.params, layers)
-            res = sim.run(problem, params, args.out, progress=not args.quiet,
-                          overwrite=args.overwrite)
+        start = _start(args, layers)
+        res = _continue(args, layers, start) if start is not None else _fresh(args, layers)
+    except sim.RunError as exc:
+        if exc.cli_message == str(exc):
+            raise
+        raise sim.RunError(exc.cli_message) from None
     except ModuleNotFoundError as exc:
         if exc.name in ("refsolver.problems", "refsolver.physics"):
             raise sim.RunError(f"{exc.name} is not available in this installation; "
