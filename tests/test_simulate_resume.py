@@ -342,3 +342,19 @@ def test_resume_refuses_a_renamed_snapshot(tmp_path, capsys):
     assert main(["simulate", "evrard", "--out", str(out), "--resume", "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "copy_00000.h5" in err and "snap_00000.h5" in err and "--restart SNAP" in err
+
+
+def test_demo_runs_afresh_over_a_folder_of_unreadable_snapshots(tmp_path, capsys):
+    """The demo owns its folder: when no snapshot there is complete it says so
+    and runs afresh, instead of a message naming ``overwrite=True`` (a
+    keyword the demo's user cannot pass)."""
+    from workflows.demo import simulate
+    problem = make_problem("evrard", n=100)
+    problem.params.output.dt_out = 0.05
+    problem.params.output.t_end = 0.05
+    prefix = problem.params.output.prefix
+    (tmp_path / f"{prefix}_00000.h5").write_bytes(b"not a snapshot")
+    summary = simulate(str(tmp_path), problem, progress=False)
+    assert summary.replaced and summary.written == 2
+    assert "no complete snapshot: running afresh" in capsys.readouterr().out
+    assert open_snapshot(str(tmp_path / f"{prefix}_00001.h5")).time == pytest.approx(0.05)

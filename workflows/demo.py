@@ -27,8 +27,6 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from clustertrace.errors import ClustertraceError
-
 from .cache import atomic_write_json
 from .config import load_config
 from .figures_stage import draw_figures
@@ -151,15 +149,17 @@ def simulate(folder, problem, *, progress=True) -> SimSummary:
     params = problem.params
     found = sim.find_snapshots(folder, params.output.prefix)
     replaced = False
+    why = ""
     if found:
-        try:
-            _, old, _ = sim.load_run(found[-1][1])
-            replaced = _comparable(old.to_dict()) != _comparable(params.to_dict())
-        except (ClustertraceError, OSError, KeyError, ValueError):
-            replaced = False  # an unreadable last file: resume uses an older one
+        # the last complete snapshot (an unreadable last file is skipped)
+        point = sim.find_resume_point(folder, params.output.prefix)
+        if point is None:
+            replaced, why = True, "no complete snapshot"
+        elif _comparable(point.params.to_dict()) != _comparable(params.to_dict()):
+            replaced, why = True, "snapshots of other parameters"
     t0 = time.perf_counter()
     if replaced:
-        print(f"[demo] {folder} holds snapshots of other parameters: running afresh")
+        print(f"[demo] {folder} holds {why}: running afresh")
         res = sim.run(problem, params, folder, progress=progress, overwrite=True)
     else:
         res = sim.run(problem, params, folder, progress=progress, resume=True)

@@ -110,7 +110,7 @@ def read_phantom(path, *, units=None) -> Snapshot:
     if "Phantom" not in L.fileident:
         raise FormatError(path, "record 1, fileident", "a Phantom file identifier "
                           f"(containing 'Phantom'); found {L.fileident!r} (an sphNG dump?"
-                          " use format='sphng')")
+                          " read it as format 'sphng': --format sphng)")
     if not L.tagged:
         raise FormatError(path, "record 1, fileident", "a tagged dump ('FT' or 'ST' "
                           f"prefix); found {L.fileident[:2]!r}: untagged Phantom dumps "

@@ -160,7 +160,7 @@ def read_sphng(path, *, units=None) -> Snapshot:
     L = parse_dump(rf)
     if "Phantom" in L.fileident:
         raise FormatError(path, "record 1, fileident", "an sphNG file identifier; found "
-                          f"{L.fileident!r} (a Phantom dump: use format='phantom')")
+                          f"{L.fileident!r} (a Phantom dump: read it as format 'phantom': --format phantom)")
     if units is not None:
         U = CGSUnits.from_user(units, path)
     else:
