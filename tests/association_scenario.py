@@ -17,6 +17,15 @@
 leaves it bound; ``perturbers=False`` is an isolated collapsing sphere (and
 C).  Integrated by `clustertrace.synthetic.nbody_leapfrog` (Plummer
 softening 0.02 pc, step 0.004 Myr) to 6 Myr, a snapshot every 0.1 Myr.
+
+The system is chaotic: a relative change of 1e-15 in the initial positions
+moves the bodies by about 0.4 pc at 1 Myr and 3.4 pc at 1.5 Myr, so another
+BLAS kernel, CPU or numpy release integrates another *realisation* of the same
+scenario.  Tests therefore assert the detector's verdict and bounds measured
+over many realisations (``python tests/scenario_spread.py`` measures them),
+and run on at least two: the scenario as built (``perturb=0``) and with its
+initial positions and velocities multiplied by ``1 + perturb * u``, ``u``
+uniform in [-1, 1] from a fixed seed (`REALISATIONS`).
 """
 from __future__ import annotations
 
@@ -29,10 +38,18 @@ from clustertrace.snapshot import Snapshot
 T_END = 6.0
 DT_OUT = 0.1
 M_L, M_A, M_C = 3000.0, 10000.0, 2500.0
+#: the realisations every verdict test runs on (relative perturbation of the ICs)
+REALISATIONS = (0.0, 1e-12)
 
 
-def bodies(b=4.5, *, perturbers=True, speed=4.0, t_pass=3.0, seed=1):
-    """The sinks at t = 0 (`SinkSet`, ``tag`` as in the module docstring)."""
+def bodies(b=4.5, *, perturbers=True, speed=4.0, t_pass=3.0, seed=1, perturb=0.0,
+           perturb_seed=0):
+    """The sinks at t = 0 (`SinkSet`, ``tag`` as in the module docstring).
+
+    ``perturb`` > 0 multiplies every position and velocity component by
+    ``1 + perturb * u`` (``u`` uniform in [-1, 1], seed ``perturb_seed``):
+    another realisation of the same scenario.
+    """
     loose = sy.plummer_sphere(80, M_L, 2.0, r_max=2.5, tag=0, seed=seed)
     loose.vel *= 0.4
     parts = [loose]
@@ -44,11 +61,17 @@ def bodies(b=4.5, *, perturbers=True, speed=4.0, t_pass=3.0, seed=1):
                                        bulk_velocity=(-speed, 0.0, 0.0), tag=2, seed=seed + 2))
     parts.append(sy.plummer_sphere(60, M_C, 0.3, centre=(0.0, 0.0, 30.0), tag=3,
                                    seed=seed + 3))
-    return sy.concat(*parts)
+    al = sy.concat(*parts)
+    if perturb:
+        rng = np.random.default_rng(perturb_seed)
+        al.pos *= 1.0 + perturb * rng.uniform(-1.0, 1.0, al.pos.shape)
+        al.vel *= 1.0 + perturb * rng.uniform(-1.0, 1.0, al.vel.shape)
+    return al
 
 
-def run(b=4.5, *, perturbers=True, t_end=T_END, dt_out=DT_OUT, dt=0.004):
-    """Integrate the scenario.
+def run(b=4.5, *, perturbers=True, t_end=T_END, dt_out=DT_OUT, dt=0.004, perturb=0.0,
+        perturb_seed=0):
+    """Integrate the scenario (``perturb``, ``perturb_seed`` as in `bodies`).
 
     Returns
     -------
@@ -57,7 +80,7 @@ def run(b=4.5, *, perturbers=True, t_end=T_END, dt_out=DT_OUT, dt=0.004):
     snaps : list of Snapshot
         One per ``dt_out`` from 0 to ``t_end``, sink ids 0..N-1.
     """
-    al = bodies(b, perturbers=perturbers)
+    al = bodies(b, perturbers=perturbers, perturb=perturb, perturb_seed=perturb_seed)
     ts, P, V = sy.nbody_leapfrog(al.pos, al.vel, al.mass, t_end=t_end, dt=dt,
                                  softening=0.02,
                                  out_times=np.arange(0.0, t_end + 1e-9, dt_out))

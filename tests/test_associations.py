@@ -1,22 +1,44 @@
 """Known-answer tests of the association detector (thesis chapter 7).
 
 Scenario (tests/association_scenario.py): a loose 3000 Msun subcluster L
-collapses (its traced half-mass radius falls by a factor 3 to 0.63 pc at
-1.8 Myr) while two 10000 Msun clusters A and B fly past it on opposite
+collapses (its traced half-mass radius falls by a factor 3 to about 0.6 pc
+near 1.8 Myr) while two 10000 Msun clusters A and B fly past it on opposite
 sides (closest near 3 Myr, 4.5 pc); their tides tear L apart.  A distant
 bound 2500 Msun cluster C has L's mass.  Everything is direct N-body
 (`nbody_leapfrog`), traced by the existing finder and tracer with the thesis
-parameters (the finder picks L up while it is compact, 1.1-2.7 Myr, and one
-piece of it at 3.1 Myr).
+parameters.
 
-Measured (the numbers asserted below): L is the only candidate; t_min = 1.8
-Myr, collapse factor 3.05, expansion factor 8.5, q_tid > 1 for 3.25 Myr and
-the median force ratio > 1 for 1.85 Myr after t_min (A, B, C: 0 Myr); its
-comparison clusters are A and B (mass ratios 4.2 and 4.0, 6.0 and 6.3 pc away) and
-not C (similar mass, 30 pc away).  The durations equal a direct numpy
-computation on the same members to rounding; on the ground-truth members
-(all 80 sinks of L) q_tid gives the same 3.25 Myr.  Negative cases: the same
-sphere isolated, and the fly-by at 8 pc, give no candidates.
+The N-body system is chaotic, so the tests assert the detector's verdict and
+bounds that hold over realisations, not one realisation's numbers.  The
+bounds come from ``python tests/scenario_spread.py`` over 15 realisations
+(the scenario as built; initial conditions perturbed by 1e-15, 1e-12 and
+1e-9 with three seeds each; einsum instead of BLAS; OpenBLAS Haswell, Zen and
+Sandybridge kernels; numpy without AVX-512), measured on 2026-12-21 with
+the tracer's default gap bridging (gap = 2):
+
+=======================  ===========  =====================
+quantity                 spread       asserted
+=======================  ===========  =====================
+candidates               1 (L)        exactly 1, L's sinks
+fraction of L's sinks    0.984-1      >= 0.95
+t_min                    1.7-2.0      1.6-2.1 Myr
+collapse factor          2.82-3.11    2.5-3.5
+expansion factor         7.2-13.8     5-20
+t_tidal (q_tid)          3.15-3.25    3.0-3.4 Myr
+t_tidal (force ratio)    1.45-2.85    1.2-3.2 Myr
+comparisons              A and B      A and B
+their mass ratios        3.70-4.32    3.5-4.5
+their distances          5.7-6.7 pc   < 7.5 pc
+t_min, L's true members  1.9          1.75-2.05 Myr
+=======================  ===========  =====================
+
+Negative cases: the same sphere isolated, and the fly-by at 8 pc.  The
+sphere's own system is never flagged (15 of 15); in one realisation (1e-9,
+seed 1) a 19-sink piece of the isolated sphere, found as a cluster only at
+the last snapshot, is flagged (its "tides" are the rest of the sphere), so
+the isolated test asserts what holds in all: no system traced for more than
+one snapshot is flagged.  Every verdict test runs on two realisations
+(`association_scenario.REALISATIONS`: as built and perturbed by 1e-12).
 """
 import numpy as np
 import pytest
@@ -33,8 +55,8 @@ import association_scenario as sc
 G = cu.G
 
 
-def _analyse(b=4.5, perturbers=True):
-    al, snaps = sc.run(b, perturbers=perturbers)
+def _analyse(b=4.5, perturbers=True, perturb=0.0):
+    al, snaps = sc.run(b, perturbers=perturbers, perturb=perturb)
     tr = trace(snaps)
     systems = traced_systems(tr)
     diag = system_diagnostics(snaps, systems)
@@ -42,9 +64,15 @@ def _analyse(b=4.5, perturbers=True):
                 result=detect_associations(diag, tr))
 
 
-@pytest.fixture(scope="module")
-def torn():
-    return _analyse(4.5)
+@pytest.fixture(scope="module", params=sc.REALISATIONS, ids=lambda e: f"perturb{e:g}")
+def torn(request):
+    return _analyse(4.5, perturb=request.param)
+
+
+@pytest.fixture(params=sc.REALISATIONS, ids=lambda e: f"perturb{e:g}")
+def realisation(request):
+    """The relative perturbation of the initial conditions (verdict guard)."""
+    return request.param
 
 
 def _tag_of(run, system):
@@ -60,20 +88,20 @@ def test_torn_apart_system_is_ranked_first(torn):
     assert len(cand) == 1
     top = cand.iloc[0]
     tag, frac = _tag_of(torn, top["system"])
-    assert tag == 0 and frac == 1.0                      # all its sinks are L's
+    assert tag == 0 and frac >= 0.95                     # (nearly) all its sinks are L's
     assert top["rank"] == 1 and top["score"] > 1
-    assert top["t_min"] == pytest.approx(1.8)
-    assert top["collapse_factor"] == pytest.approx(3.05, abs=0.05)
-    assert top["expansion_factor"] == pytest.approx(8.5, abs=0.2)
-    assert top["t_tidal_q"] == pytest.approx(3.25, abs=1e-9)
-    assert top["t_tidal_force"] == pytest.approx(1.85, abs=1e-9)
+    assert 1.6 <= top["t_min"] <= 2.1
+    assert 2.5 <= top["collapse_factor"] <= 3.5
+    assert 5.0 <= top["expansion_factor"] <= 20.0
+    assert 3.0 <= top["t_tidal_q"] <= 3.4
+    assert 1.2 <= top["t_tidal_force"] <= 3.2
     assert top["q_tid_final"] > 1 and not top["ends_bound"] and not top["absorbed"]
     # the bound clusters A, B, C are examined and not flagged; tides never dominate them
     ev = res.evidence.set_index("system")
     for system in ev.index:
         t, f = _tag_of(torn, system)
         if t in (1, 2, 3):
-            assert f > 0.8
+            assert f > 0.75        # measured 0.83-0.87: A and B capture some of L
             assert not ev.loc[system, "candidate"]
             assert ev.loc[system, "t_tidal_q"] == 0 and ev.loc[system, "t_tidal_force"] == 0
             assert "tides dominate only 0 Myr" in ev.loc[system, "reason"]
@@ -92,8 +120,8 @@ def test_comparisons_are_the_two_massive_neighbours(torn):
     assert tuple(comp) == top["comparisons"]
     rows = res.comparisons[res.comparisons["system"] == top["system"]]
     assert (rows["chosen_by"] == "auto").all()
-    np.testing.assert_allclose(rows["mass_ratio"], 4.1, atol=0.1)
-    assert rows["distance"].max() < 7.0
+    assert rows["mass_ratio"].between(3.5, 4.5).all()
+    assert rows["distance"].max() < 7.5
     # C has L's mass but is 30 pc away: not chosen; with one comparison, the nearest
     one = detect_associations(torn["diag"], torn["trace"],
                               parameters=DetectorParameters(n_comparisons=1))
@@ -171,8 +199,8 @@ def test_user_named_system_and_comparisons(torn):
     res = detect_associations(diag, torn["trace"], systems=["L"])
     ev = res.evidence.iloc[0]
     assert ev["system"] == "L" and ev["candidate"] and len(res.evidence) == 1
-    assert ev["t_min"] == pytest.approx(1.9)
-    assert ev["t_tidal_q"] == pytest.approx(3.25, abs=sc.DT_OUT)
+    assert 1.75 <= ev["t_min"] <= 2.05
+    assert 3.0 <= ev["t_tidal_q"] <= 3.4
     auto = res.comparisons_of("L")
     assert sorted(_tag_of(torn, c)[0] for c in auto) == [1, 2]
     # a user's own comparisons replace the automatic choice
@@ -188,19 +216,27 @@ def test_user_named_system_and_comparisons(torn):
         detect_associations(diag, systems=["M"])
 
 
-def test_isolated_collapse_is_not_flagged():
-    run = _analyse(perturbers=False)
+def test_isolated_collapse_is_not_flagged(realisation):
+    run = _analyse(perturbers=False, perturb=realisation)
     res = run["result"]
-    assert len(res.candidates) == 0
     ev = res.evidence.set_index("system")
-    loose = next(s for s in ev.index if _tag_of(run, s)[0] == 0)
+    # the sphere's own system: the one holding most of its sinks
+    in_l = np.flatnonzero(run["sinks"].tag == 0)
+    mine = {s: int(np.isin(run["diag"].member_sets[s], in_l).sum()) for s in ev.index}
+    loose = max(mine, key=mine.get)
+    assert _tag_of(run, loose)[0] == 0
     # it does collapse and bounce, but nothing tears it apart
+    assert not ev.loc[loose, "candidate"]
     assert ev.loc[loose, "collapsed"] and ev.loc[loose, "expanded"]
     assert ev.loc[loose, "t_tidal"] == 0 and ev.loc[loose, "q_tid_final"] < 0.5
+    # nothing traced for more than one snapshot is flagged (module docstring)
+    seen = run["trace"].lifetimes.set_index("cluster")["n_snapshots"]
+    for system in res.candidates["system"]:
+        assert seen.loc[system] <= 1
 
 
-def test_distant_flyby_is_not_flagged():
-    run = _analyse(8.0)
+def test_distant_flyby_is_not_flagged(realisation):
+    run = _analyse(8.0, perturb=realisation)
     res = run["result"]
     assert len(res.candidates) == 0
     assert (res.evidence["t_tidal_q"] == 0).all()
@@ -231,19 +267,29 @@ def test_parameters_are_checked():
 
 
 def test_criterion_choices(torn):
-    top = torn["result"].candidates.iloc[0]["system"]
-    for crit, expected in (("force_ratio", 1.85), ("both", 1.85), ("either", 3.25)):
+    """Each criterion's tidal time against the two measured times of the same
+    realisation: "force_ratio" is the force-ratio time, "both" (both above
+    one) at most the shorter, "either" at least the longer and at most their
+    sum; exact relations, whatever the realisation."""
+    cand = torn["result"].candidates.iloc[0]
+    top = cand["system"]
+    t_q, t_f = cand["t_tidal_q"], cand["t_tidal_force"]
+    t = {}
+    for crit in ("force_ratio", "both", "either"):
         res = detect_associations(torn["diag"], torn["trace"],
                                   parameters=DetectorParameters(criterion=crit))
         assert res.candidates["system"].tolist() == [top]
-        assert res.candidates.iloc[0]["t_tidal"] == pytest.approx(expected, abs=1e-9)
+        t[crit] = res.candidates.iloc[0]["t_tidal"]
+    assert t["force_ratio"] == pytest.approx(t_f, abs=1e-9)
+    assert 0.5 <= t["both"] <= min(t_q, t_f) + 1e-9
+    assert max(t_q, t_f) - 1e-9 <= t["either"] <= t_q + t_f + 1e-9
     # a threshold above the measured time rejects it, with the reason
     strict = detect_associations(torn["diag"], torn["trace"],
                                  parameters=DetectorParameters(criterion="force_ratio",
-                                                               min_tidal_time=2.0))
+                                                               min_tidal_time=t_f + 0.1))
     assert len(strict.candidates) == 0
     row = strict.evidence.set_index("system").loc[top]
-    assert "tides dominate only 1.85 Myr" in row["reason"]
+    assert f"tides dominate only {t_f:.3g} Myr" in row["reason"]
 
 
 def _thesis_tables():

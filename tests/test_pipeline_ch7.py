@@ -3,10 +3,13 @@ known-answer scenario of tests/association_scenario.py: the loose subcluster
 L torn apart by two passing massive clusters.
 
 Written to disk in our format (sinks only, no gas: the accretion history is
-"none") and run through `clustertrace trace`: the stage must flag L (all its
-sinks L's, maximum compactness at 1.8 Myr), pick the two massive clusters as
-its comparisons, store the same evidence as the library called directly, and
-the gallery must show Figs. 7.1-7.12 with L named in their captions.
+"none") and run through `clustertrace trace`: the stage must flag L (at
+least 95 % of its sinks L's, maximum compactness at 1.6-2.1 Myr: the spread
+over realisations of this chaotic scenario, tests/test_associations.py),
+pick the two massive clusters as its comparisons, store the same evidence as
+the library called directly, and the gallery must show Figs. 7.1-7.12 with L
+named in their captions.  The verdict is checked on two realisations
+(`association_scenario.REALISATIONS`: as built and perturbed by 1e-12).
 """
 import contextlib
 import io
@@ -27,10 +30,9 @@ from workflows.pipeline import PipelineResult
 import association_scenario as sc
 
 
-@pytest.fixture(scope="module")
-def run(tmp_path_factory):
+def _pipeline_run(tmp_path_factory, perturb):
     root = tmp_path_factory.mktemp("ch7")
-    al, snaps = sc.run(4.5)
+    al, snaps = sc.run(4.5, perturb=perturb)
     folder = root / "series"
     folder.mkdir()
     for k, snap in enumerate(snaps):
@@ -43,11 +45,25 @@ def run(tmp_path_factory):
                 result=PipelineResult.from_dir(str(out)))
 
 
-def test_stage_flags_the_torn_subcluster(run):
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    """The scenario as built."""
+    return _pipeline_run(tmp_path_factory, sc.REALISATIONS[0])
+
+
+@pytest.fixture(scope="module")
+def run_perturbed(tmp_path_factory):
+    """The second realisation of the verdict guard."""
+    return _pipeline_run(tmp_path_factory, sc.REALISATIONS[1])
+
+
+@pytest.mark.parametrize("which", ["run", "run_perturbed"])
+def test_stage_flags_the_torn_subcluster(which, request):
+    run = request.getfixturevalue(which)
     res = run["result"]
     choice = res.table("associations", "choice").iloc[0]
     assert bool(choice["flagged"]) and choice["n_candidates"] == 1
-    assert choice["t_min"] == pytest.approx(1.8)
+    assert 1.6 <= choice["t_min"] <= 2.1
     members = res.table("associations", "systems")
     assert set(members["system"]) >= {int(choice["system"])}
     # ground truth: every member of the shown system belongs to L (tag 0), and
@@ -55,7 +71,7 @@ def test_stage_flags_the_torn_subcluster(run):
     tags = run["sinks"].tag
     lab = res.trace_table("labels")
     ids = np.unique(lab.loc[lab["cluster"] == choice["system"], "sink_id"])
-    assert set(tags[ids]) == {0}
+    assert np.mean(tags[ids] == 0) >= 0.95           # measured 0.984-1
     comps = [int(c) for c in choice["comparisons"].split()]
     assert len(comps) == 2
     for c in comps:
