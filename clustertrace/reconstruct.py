@@ -785,13 +785,7 @@ def reconstruct(series, *, tol=0.05, pos_tol=3.0, nsamp=33, sink_tracks=None,
                                 f"times increasing along the series; {cur.time} after "
                                 f"{prev.time}")
         match = match_sinks(prev, cur, pos_tol=pos_tol)
-        ids = np.empty(len(cur.sinks), np.int64)
-        for j in range(len(cur.sinks)):
-            if match[j] >= 0:
-                ids[j] = prev_ids[match[j]]
-            else:
-                ids[j] = next_id
-                next_id += 1
+        ids, next_id = _chain_ids(match, prev_ids, next_id)
         paths = sink_tracks.paths_for(cur) if sink_tracks is not None else None
         absorbed = np.zeros(len(cur.sinks))
         for i, j, m in find_mergers(prev, cur, match):
@@ -824,6 +818,62 @@ def reconstruct(series, *, tol=0.05, pos_tol=3.0, nsamp=33, sink_tracks=None,
               {"rows_tied": sink_tracks.n_tied, "rows_untied": sink_tracks.n_untied},
               "vanished_path": vanished_path,
               "paths": _paths_of(snaps) if n < 1000 else None})
+
+
+def _chain_ids(match, prev_ids, next_id):
+    """Ids of the sinks of a snapshot from `match_sinks` against the previous
+    one: a matched sink keeps its id, a new one takes the next free id.
+
+    Returns (ids, next free id).  The one rule of sink identity, used by
+    `reconstruct` and `sink_identities` alike.
+    """
+    ids = np.empty(len(match), np.int64)
+    for j, m in enumerate(match):
+        if m >= 0:
+            ids[j] = prev_ids[m]
+        else:
+            ids[j] = next_id
+            next_id += 1
+    return ids, next_id
+
+
+def sink_identities(series, *, pos_tol=3.0):
+    """Persistent sink ids for a series whose files carry none (Phantom, sphNG).
+
+    The same identity as `reconstruct` gives (`match_sinks` between
+    consecutive snapshots, `_chain_ids`), without the accretion history: the
+    sinks of the first snapshot are 1..n in array order, a matched sink keeps
+    its id, a new one takes the next.  Only the sink columns are read.
+
+    Parameters
+    ----------
+    series : SnapshotSeries or sequence of Snapshot
+        Consecutive snapshots in time order.
+    pos_tol : float
+        Distance threshold of `match_sinks` [1].
+
+    Returns
+    -------
+    list of numpy.ndarray of int64
+        For each snapshot, the id of each sink row (merged sinks that a code
+        keeps in their slot keep their id).
+    """
+    out, prev, prev_ids, next_id = [], None, None, 1
+    for k in range(len(series)):
+        cur = series[k]
+        if prev is not None and not cur.time > prev.time:
+            raise SnapshotError(cur.path or "<snapshot>", "time",
+                                f"times increasing along the series; {cur.time} after "
+                                f"{prev.time}")
+        if prev is None:
+            ids = np.arange(1, len(cur.sinks) + 1, dtype=np.int64)
+            next_id = len(ids) + 1
+        else:
+            ids, next_id = _chain_ids(match_sinks(prev, cur, pos_tol=pos_tol), prev_ids,
+                                      next_id)
+        out.append(ids)
+        prev, prev_ids = cur, ids
+    return out
 
 
 def _paths_of(snaps):

@@ -43,6 +43,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+import warnings
 from dataclasses import dataclass, field
 
 import networkx as nx
@@ -52,11 +53,22 @@ import pandas as pd
 from .finder import find_clusters
 from .snapshot import Snapshot
 
-__all__ = ["trace", "TraceResult", "EVENT_KINDS"]
+__all__ = ["trace", "trace_labels", "TraceResult", "EVENT_KINDS", "THESIS_EVENT_KINDS",
+           "DEFAULT_GAP"]
 
-EVENT_KINDS = ("merger", "split", "formation", "dissolution", "accretion", "ejection")
+#: the six events of thesis 4.2.2
+THESIS_EVENT_KINDS = ("merger", "split", "formation", "dissolution", "accretion", "ejection")
+#: ... and a sink moving from one cluster to another outside a merger or split
+EVENT_KINDS = THESIS_EVENT_KINDS + ("transfer",)
 EVENT_COLUMNS = ["kind", "snapshot", "time", "t_before", "cluster", "other", "sink",
                  "mass", "mass_cluster", "mass_other", "fraction", "major", "new_sink"]
+BUDGET_COLUMNS = ["snapshot", "time", "t_before", "cluster", "mass_before", "mass_after",
+                  "growth", "accreted", "transferred_in", "merged_in", "ejected",
+                  "transferred_out", "split_off", "vanished", "residual"]
+BRIDGE_COLUMNS = ["cluster", "last_snapshot", "snapshot", "t_last", "time", "n_missing",
+                  "mass_before", "mass_after", "mass_back"]
+#: default of ``gap``: snapshots a cluster may be missing and keep its identity
+DEFAULT_GAP = 2
 
 
 @dataclass
@@ -101,16 +113,35 @@ class TraceResult:
         Nodes ``(cluster, snapshot)`` with ``mass`` [Msun], ``n_members``,
         ``x, y, z`` [pc], ``time`` [Myr]; edges from i to i+1 with ``mass``
         (sink mass passed on, at i+1) and ``kind`` ("continuation", "merger",
-        "split" or "exchange").
+        "split", "transfer": sinks passed between two clusters that both go
+        on, e.g. part of A joining B while the rest of A survives, or
+        "bridge").  A cluster missing for up to ``gap`` snapshots has nodes
+        there with ``bridged=True`` and no mass (NaN, ``n_members`` 0), joined
+        by "bridge" edges whose ``mass`` is the sink mass that came back;
+        every other node has ``bridged=False``.
     tracks : pandas.DataFrame
         Tidy table ``cluster, snapshot, time, mass, n_members, x, y, z, vx,
         vy, vz``.
     lifetimes : pandas.DataFrame
         Per cluster: ``t_start``, ``t_end`` (first and last time seen),
         ``lifetime`` = t_end - t_start [Myr] along its main branch (its
-        identity), ``n_snapshots``, ``start`` ("formation", "split" or
-        "initial"), ``end`` ("merger", "dissolution" or "survives"),
-        ``peak_mass``.
+        identity), ``n_snapshots`` (seen), ``n_bridged`` (missing snapshots
+        bridged), ``start`` ("formation", "split" or "initial"), ``end``
+        ("merger", "dissolution" or "survives"), ``peak_mass``.
+    budget : pandas.DataFrame
+        The mass budget of every cluster that goes on from one snapshot to
+        the next (or across a bridge, from the snapshot last seen), columns
+        ``BUDGET_COLUMNS`` [Msun]: ``mass_after - mass_before = growth +
+        accreted + transferred_in + merged_in - ejected - transferred_out -
+        split_off - vanished`` (``residual``: zero up to rounding).  Each
+        term is a sum over the sinks of the corresponding events (growth:
+        the mass the sinks that stayed gained; vanished: sinks absorbed by
+        other sinks), so every change of a cluster's mass is explained.
+    bridges : pandas.DataFrame
+        One row per gap bridged (``BRIDGE_COLUMNS``): the cluster, the
+        snapshot it was last seen at and the one it came back at, the
+        number of snapshots missing, its mass before and after, and the
+        mass of its sinks that came back.
     parameters : dict
         The tracing and finder parameters used.
     """
@@ -122,6 +153,8 @@ class TraceResult:
     tree: nx.DiGraph
     tracks: pd.DataFrame
     lifetimes: pd.DataFrame
+    budget: pd.DataFrame = None
+    bridges: pd.DataFrame = None
     parameters: dict = field(default_factory=dict)
 
     def events_of(self, kind):
@@ -177,20 +210,26 @@ def _atomic_write(path, writer, binary):
 
 
 # --------------------------------------------------------------------------
-def _read_step(snap, find_kwargs):
+def _read_step(snap, find_kwargs, ids=None):
+    """Sinks of one snapshot, sorted by id, with the finder's labels.
+
+    ``ids`` replaces the file's sink ids (reconstructed identities).  Sinks a
+    code keeps in their slot after a sink-sink merger (``merged``) are left
+    out.
+    """
     s = snap.sinks
     if len(s) == 0:
         z = np.zeros(0)
         return _Step(snap.time, np.zeros(0, np.int64), np.zeros((0, 3)), None, z,
                      np.zeros(0, np.int64))
-    if "id" not in s:
-        raise ValueError(f"series: snapshot at t={snap.time} Myr has no sink ids; "
-                         "tracing matches sinks by id")
-    ids = np.asarray(s["id"], np.int64)
+    if ids is None:
+        ids = np.asarray(s["id"], np.int64)
+    live = ~np.asarray(s["merged"], bool) if "merged" in s else np.ones(len(ids), bool)
+    ids = np.asarray(ids, np.int64)[live]
     order = np.argsort(ids, kind="stable")
-    pos = np.asarray(s["pos"], float)[order]
-    mass = np.asarray(s["mass"], float)[order]
-    vel = np.asarray(s["vel"], float)[order] if "vel" in s else None
+    pos = np.asarray(s["pos"], float)[live][order]
+    mass = np.asarray(s["mass"], float)[live][order]
+    vel = np.asarray(s["vel"], float)[live][order] if "vel" in s else None
     res = find_clusters(pos, mass, vel, **find_kwargs)
     return _Step(snap.time, ids[order], pos, vel, mass, res.labels.copy())
 
@@ -236,11 +275,12 @@ def _argmax_by(pairs, key_index):
     return {k: v[0] for k, v in best.items()}
 
 
-def _link(a: _Step, la, b: _Step, lb, next_id, direction):
+def _link(a: _Step, la, b: _Step, lb, direction):
     """Identity of the clusters of b given traced ids la of a.
 
     ``la`` are traced ids at a; ``lb`` are any labels at b.  Returns
-    (mapping label_b -> traced id, next_id, structural info).
+    (mapping label_b -> traced id, or None for a cluster that needs a new id
+    (formation or split), and the structural info of the step).
     """
     ma = _cluster_masses(a, la)
     mb = _cluster_masses(b, lb)
@@ -264,8 +304,7 @@ def _link(a: _Step, la, b: _Step, lb, next_id, direction):
                     if A != keep:
                         merged_into[A] = B
             else:
-                mapping[B] = next_id
-                next_id += 1
+                mapping[B] = None
                 if B in src:
                     kind_b[B] = "split"
                     parent_b[B] = src[B]
@@ -288,9 +327,7 @@ def _link(a: _Step, la, b: _Step, lb, next_id, direction):
         for B in sorted(mb):
             if B not in prog:
                 kind_b[B] = "formation"
-            if B not in mapping:
-                mapping[B] = next_id
-                next_id += 1
+            mapping.setdefault(B, None)
         dest = _argmax_by(ov_a, 0)            # B getting most of each A's mass
         for A in sorted(ma):
             if A in children:
@@ -300,8 +337,53 @@ def _link(a: _Step, la, b: _Step, lb, next_id, direction):
             else:
                 dissolved.append(A)
     info = dict(ma=ma, mb=mb, kind_b=kind_b, parent_b=parent_b, merged_into=merged_into,
-                dissolved=dissolved, ov_b=ov_b)
-    return mapping, next_id, info
+                dissolved=dissolved, ov_b=ov_b, bridged={})
+    return mapping, info
+
+
+def _bridge(dormant, b: _Step, lb, info, j, gap, together):
+    """Clusters formed at step j that are a dormant cluster come back.
+
+    ``dormant`` maps a traced id to the members of a cluster that dissolved
+    (``last``: the step it was last seen, ``ids``, ``mass``: its sinks there).
+    A cluster B formed at j (no progenitor at j - 1) continues dormant cluster
+    D when D was last seen at most ``gap`` snapshots before j - 1 and the two
+    are each other's best match: B holds more of D's sink mass (masses at D's
+    last step) than any other cluster at j does, D gave more of B's mass
+    (masses at j) than any other dormant cluster, and the sinks come back
+    together (B holds at least ``together`` of D's mass still present at j).
+    The rule looks at both ends of the gap alike, so it does not depend on
+    the direction of tracing.  Returns {label_b: (D, last)}.
+    """
+    cands = {D: d for D, d in dormant.items() if j - d["last"] - 1 <= gap}
+    new = [B for B, k in info["kind_b"].items() if k == "formation"]
+    if not cands or not new:
+        return {}
+    desc, prog_mass = {}, {}
+    for D, d in cands.items():
+        _, ia, ib = np.intersect1d(d["ids"], b.ids, assume_unique=True, return_indices=True)
+        lab = lb[ib]
+        sel = lab >= 0
+        present = float(d["mass"][ia].sum())
+        if not sel.any() or present <= 0:
+            continue
+        uniq, inv = np.unique(lab[sel], return_inverse=True)
+        by_a = np.bincount(inv, weights=d["mass"][ia][sel])
+        by_b = np.bincount(inv, weights=b.mass[ib][sel])
+        k = int(np.argmax(by_a))              # ties: the lower label (np.unique order)
+        if by_a[k] >= together * present:
+            desc[D] = int(uniq[k])
+        for B, m in zip(uniq.tolist(), by_b.tolist()):
+            prog_mass[(D, int(B))] = m
+    out = {}
+    for B in sorted(new):
+        ms = [(m, -D) for (D, BB), m in prog_mass.items() if BB == B]
+        if not ms:
+            continue
+        D = -max(ms)[1]
+        if desc.get(D) == B:
+            out[B] = (D, cands[D]["last"])
+    return out
 
 
 def _smooth(steps, window, from_other):
@@ -340,29 +422,143 @@ def _smooth(steps, window, from_other):
         s.labels = L[np.searchsorted(all_ids, s.ids), j]
 
 
-def _trace_labels(steps, direction, label_attr):
-    """Traced ids for every step from labels ``label_attr``; returns info list."""
+def _trace_labels(steps, direction, label_attr, gap=0, together=0.5):
+    """Traced ids for every step from labels ``label_attr``; returns info list.
+
+    A cluster that dissolves and comes back within ``gap`` snapshots keeps
+    its id (`_bridge`); its dissolution is then struck off and the step
+    where it returns records the bridge in ``info["bridged"]``.
+    """
     first = getattr(steps[0], label_attr)
     uniq = np.unique(first[first >= 0])
     steps[0].labels = first.copy()
     next_id = int(uniq.max()) + 1 if len(uniq) else 0
     # start ids at 0.. in the finder's order
     infos = [None]
+    dormant = {}
     for i in range(1, len(steps)):
-        lb = getattr(steps[i], label_attr)
-        mapping, next_id, info = _link(steps[i - 1], steps[i - 1].labels, steps[i], lb,
-                                       next_id, direction)
+        prev, cur = steps[i - 1], steps[i]
+        lb = getattr(cur, label_attr)
+        mapping, info = _link(prev, prev.labels, cur, lb, direction)
+        if gap > 0:
+            for B, (D, last) in _bridge(dormant, cur, lb, info, i, gap, together).items():
+                mapping[B] = D
+                info["kind_b"][B] = "bridge"
+                info["bridged"][D] = last
+                infos[last + 1]["dissolved"].remove(D)
+                del dormant[D]
+        for B in sorted(mapping):
+            if mapping[B] is None:
+                mapping[B] = next_id
+                next_id += 1
+        for A in info["dissolved"]:
+            mem = prev.labels == A
+            dormant[A] = dict(last=i - 1, ids=prev.ids[mem], mass=prev.mass[mem])
+        dormant = {D: d for D, d in dormant.items() if i - d["last"] <= gap}
         new = np.full(len(lb), -1, np.int64)
         for b, tid in mapping.items():
             new[lb == b] = tid
         info["mapping"] = mapping
-        steps[i].labels = new
+        cur.labels = new
         infos.append(info)
     return infos
 
 
-def _events_and_tree(steps, infos, major_fraction):
+def _row(base, kind, cluster, *, other=-1, sink=-1, mass=np.nan, mass_cluster=np.nan,
+         mass_other=np.nan, fraction=np.nan, major=None, new_sink=False):
+    return dict(base, kind=kind, cluster=int(cluster), other=int(other), sink=int(sink),
+                mass=float(mass), mass_cluster=mass_cluster, mass_other=mass_other,
+                fraction=fraction, major=major, new_sink=new_sink)
+
+
+def _sum_by(labels, weights):
+    """{label: sum of weights} over labels >= 0."""
+    sel = labels >= 0
+    if not sel.any():
+        return {}
+    uniq, inv = np.unique(labels[sel], return_inverse=True)
+    return dict(zip(uniq.tolist(), np.bincount(inv, weights=weights[sel]).tolist()))
+
+
+def _budget_rows(base, clusters, a: _Step, la, b: _Step, lb, kind_of_move):
+    """Mass budget of ``clusters`` (present at both a and b) over one link.
+
+    Every sink of cluster C at b either stayed, was accreted (unclustered or
+    new at a), transferred in, or came with a merged child; every sink of C
+    at a stayed, was ejected, transferred out, left with a split, or
+    vanished (absorbed by another sink).  ``kind_of_move(A, B)`` names the
+    move of a sink from cluster A at a to cluster B at b: "merger",
+    "split" or "transfer".  Returns one row per cluster; ``residual`` is
+    zero up to rounding by construction.
+    """
+    common, ia, ib = np.intersect1d(a.ids, b.ids, assume_unique=True, return_indices=True)
+    ca, cb = la[ia], lb[ib]
+    ma_c, mb_c = a.mass[ia], b.mass[ib]
+    gone = ~np.isin(a.ids, b.ids, assume_unique=True)
+    new = ~np.isin(b.ids, a.ids, assume_unique=True)
     rows = []
+    for C in sorted(clusters):
+        stay = (ca == C) & (cb == C)
+        into = (cb == C) & (ca != C)
+        out = (ca == C) & (cb != C)
+        moves_in = [kind_of_move(A, C) if A >= 0 else "accretion" for A in ca[into]]
+        moves_out = [kind_of_move(C, B) if B >= 0 else "ejection" for B in cb[out]]
+        m_in, m_out = mb_c[into], ma_c[out]
+        r = dict(base, cluster=int(C), mass_before=float(a.mass[la == C].sum()),
+                 mass_after=float(b.mass[lb == C].sum()),
+                 growth=float((mb_c[stay] - ma_c[stay]).sum()),
+                 accreted=float(m_in[[k == "accretion" for k in moves_in]].sum()
+                                + b.mass[new & (lb == C)].sum()),
+                 transferred_in=float(m_in[[k == "transfer" for k in moves_in]].sum()),
+                 merged_in=float(m_in[[k == "merger" for k in moves_in]].sum()),
+                 ejected=float(m_out[[k == "ejection" for k in moves_out]].sum()),
+                 transferred_out=float(m_out[[k == "transfer" for k in moves_out]].sum()),
+                 split_off=float(m_out[[k == "split" for k in moves_out]].sum()),
+                 vanished=float(a.mass[gone & (la == C)].sum()))
+        r["residual"] = r["mass_after"] - r["mass_before"] - (
+            r["growth"] + r["accreted"] + r["transferred_in"] + r["merged_in"]
+            - r["ejected"] - r["transferred_out"] - r["split_off"] - r["vanished"])
+        rows.append(r)
+    return rows
+
+
+def _sink_event_rows(base, a: _Step, la, b: _Step, lb, cont, ma, kind_of_move):
+    """Accretion, ejection and transfer events of sinks between a and b.
+
+    Accretion: unclustered (or new) at a, in a continuing cluster at b;
+    ejection: in a continuing cluster at a, unclustered at b; transfer: in
+    cluster A at a and another cluster B at b, where the move is neither part
+    of a merger (A merged into B) nor of a split (B split from A).
+    """
+    rows = []
+    common, ia, ib = np.intersect1d(a.ids, b.ids, assume_unique=True, return_indices=True)
+    ca, cb = la[ia], lb[ib]
+    cont_arr = np.array(sorted(cont), np.int64)
+    for k in np.flatnonzero((ca == -1) & np.isin(cb, cont_arr)):
+        c = int(cb[k])
+        rows.append(_row(base, "accretion", c, sink=common[k], mass=b.mass[ib[k]],
+                         mass_cluster=ma.get(c, np.nan)))
+    new = ~np.isin(b.ids, a.ids, assume_unique=True)
+    for k in np.flatnonzero(new & np.isin(lb, cont_arr)):
+        c = int(lb[k])
+        rows.append(_row(base, "accretion", c, sink=b.ids[k], mass=b.mass[k],
+                         mass_cluster=ma.get(c, np.nan), new_sink=True))
+    for k in np.flatnonzero(np.isin(ca, cont_arr) & (cb == -1)):
+        c = int(ca[k])
+        rows.append(_row(base, "ejection", c, sink=common[k], mass=a.mass[ia[k]],
+                         mass_cluster=ma.get(c, np.nan)))
+    for k in np.flatnonzero((ca >= 0) & (cb >= 0) & (ca != cb)):
+        A, B = int(ca[k]), int(cb[k])
+        if kind_of_move(A, B) == "transfer":
+            rows.append(_row(base, "transfer", B, other=A, sink=common[k],
+                             mass=b.mass[ib[k]], mass_cluster=ma.get(B, np.nan),
+                             mass_other=ma.get(A, np.nan)))
+    return rows
+
+
+def _events_and_tree(steps, infos, major_fraction):
+    rows, budget = [], []
+    bridges = []
     g = nx.DiGraph()
     track_rows = []
     for j, s in enumerate(steps):
@@ -376,7 +572,7 @@ def _events_and_tree(steps, infos, major_fraction):
             v = ((m[:, None] * s.vel[mem]).sum(0) / mt if s.vel is not None
                  else np.full(3, np.nan))
             g.add_node((int(c), j), mass=mt, n_members=int(mem.sum()), x=cen[0], y=cen[1],
-                       z=cen[2], time=s.time)
+                       z=cen[2], time=s.time, bridged=False)
             track_rows.append((int(c), j, s.time, mt, int(mem.sum()), *cen, *v))
     for j in range(1, len(steps)):
         a, b = steps[j - 1], steps[j]
@@ -388,68 +584,62 @@ def _events_and_tree(steps, infos, major_fraction):
         kinds = {ids_b[k]: v for k, v in info["kind_b"].items()}
         cont = {c for c, k in kinds.items() if k == "continuation"}
         base = dict(snapshot=j, time=t1, t_before=t0)
-        # tree edges
-        ov = info["ov_b"]
         merged_into = {A: ids_b[B] for A, B in info["merged_into"].items()}
         split_parent = {ids_b[B]: A for B, A in info["parent_b"].items()}
+
+        def kind_of_move(A, B):
+            if merged_into.get(A) == B:
+                return "merger"
+            if split_parent.get(B) == A:
+                return "split"
+            return "transfer"
+
+        # tree edges
         contrib = {}
-        for (A, B), m in ov.items():
+        for (A, B), m in info["ov_b"].items():
             tb = ids_b[B]
             contrib[(A, tb)] = contrib.get((A, tb), 0.0) + m
-            if tb == A:
-                kind = "continuation"
-            elif merged_into.get(A) == tb:
-                kind = "merger"
-            elif split_parent.get(tb) == A:
-                kind = "split"
-            else:
-                kind = "exchange"
+            kind = "continuation" if tb == A else kind_of_move(A, tb)
             g.add_edge((int(A), j - 1), (int(tb), j), mass=float(m), kind=kind)
         # cluster events
         for A, tb in sorted(merged_into.items()):
             cm = contrib.get((A, tb), 0.0)
             frac = cm / mb[tb] if mb.get(tb) else np.nan
-            rows.append(dict(base, kind="merger", cluster=tb, other=int(A), sink=-1,
-                             mass=cm, mass_cluster=ma.get(tb, np.nan),
-                             mass_other=ma[A], fraction=frac,
-                             major=bool(frac > major_fraction), new_sink=False))
+            rows.append(_row(base, "merger", tb, other=A, mass=cm,
+                             mass_cluster=ma.get(tb, np.nan), mass_other=ma[A],
+                             fraction=frac, major=bool(frac > major_fraction)))
         for tb, k in sorted(kinds.items()):
             if k == "split":
                 A = split_parent[tb]
-                rows.append(dict(base, kind="split", cluster=tb, other=int(A), sink=-1,
-                                 mass=mb[tb], mass_cluster=np.nan, mass_other=ma[A],
-                                 fraction=np.nan, major=None, new_sink=False))
+                rows.append(_row(base, "split", tb, other=A, mass=mb[tb], mass_other=ma[A]))
             elif k == "formation":
-                rows.append(dict(base, kind="formation", cluster=tb, other=-1, sink=-1,
-                                 mass=mb[tb], mass_cluster=np.nan, mass_other=np.nan,
-                                 fraction=np.nan, major=None, new_sink=False))
+                rows.append(_row(base, "formation", tb, mass=mb[tb]))
         for A in sorted(info["dissolved"]):
-            rows.append(dict(base, kind="dissolution", cluster=int(A), other=-1, sink=-1,
-                             mass=ma[A], mass_cluster=ma[A], mass_other=np.nan,
-                             fraction=np.nan, major=None, new_sink=False))
-        # sink events
-        common, ia, ib = np.intersect1d(a.ids, b.ids, assume_unique=True, return_indices=True)
-        la, lb = a.labels[ia], b.labels[ib]
-        cont_arr = np.array(sorted(cont), np.int64)
-        acc = (la == -1) & np.isin(lb, cont_arr)
-        for k in np.flatnonzero(acc):
-            c = int(lb[k])
-            rows.append(dict(base, kind="accretion", cluster=c, other=-1, sink=int(common[k]),
-                             mass=float(b.mass[ib[k]]), mass_cluster=ma.get(c, np.nan),
-                             mass_other=np.nan, fraction=np.nan, major=None, new_sink=False))
-        new = ~np.isin(b.ids, a.ids, assume_unique=True)
-        newacc = new & np.isin(b.labels, cont_arr)
-        for k in np.flatnonzero(newacc):
-            c = int(b.labels[k])
-            rows.append(dict(base, kind="accretion", cluster=c, other=-1, sink=int(b.ids[k]),
-                             mass=float(b.mass[k]), mass_cluster=ma.get(c, np.nan),
-                             mass_other=np.nan, fraction=np.nan, major=None, new_sink=True))
-        ej = np.isin(la, cont_arr) & (lb == -1)
-        for k in np.flatnonzero(ej):
-            c = int(la[k])
-            rows.append(dict(base, kind="ejection", cluster=c, other=-1, sink=int(common[k]),
-                             mass=float(a.mass[ia[k]]), mass_cluster=ma.get(c, np.nan),
-                             mass_other=np.nan, fraction=np.nan, major=None, new_sink=False))
+            rows.append(_row(base, "dissolution", A, mass=ma[A], mass_cluster=ma[A]))
+        rows += _sink_event_rows(base, a, a.labels, b, b.labels, cont, ma, kind_of_move)
+        budget += _budget_rows(base, cont, a, a.labels, b, b.labels, kind_of_move)
+        # clusters back after a gap: bridged nodes, and the link from the last
+        # snapshot seen (the sinks' moves over the whole gap)
+        for D, last in sorted(info["bridged"].items()):
+            src = steps[last]
+            bbase = dict(snapshot=j, time=t1, t_before=src.time)
+            md = float(src.mass[src.labels == D].sum())
+            _, ia, ib = np.intersect1d(src.ids, b.ids, assume_unique=True, return_indices=True)
+            back = float(b.mass[ib][(src.labels[ia] == D) & (b.labels[ib] == D)].sum())
+            chain = [(int(D), last)] + [(int(D), k) for k in range(last + 1, j)] + [(int(D), j)]
+            for k in range(last + 1, j):
+                g.add_node((int(D), k), mass=np.nan, n_members=0, x=np.nan, y=np.nan,
+                           z=np.nan, time=steps[k].time, bridged=True)
+            for u, v in zip(chain[:-1], chain[1:]):
+                g.add_edge(u, v, mass=back, kind="bridge")
+            bridges.append(dict(cluster=int(D), last_snapshot=int(last), snapshot=j,
+                                t_last=src.time, time=t1, n_missing=j - last - 1,
+                                mass_before=md, mass_after=mb[D], mass_back=back))
+            la = np.where(src.labels == D, D, -1)
+            lb = np.where(b.labels == D, D, -1)
+            rows += _sink_event_rows(bbase, src, la, b, lb, {D}, {D: md},
+                                     lambda A, B: "transfer")
+            budget += _budget_rows(bbase, {D}, src, la, b, lb, lambda A, B: "transfer")
     events = pd.DataFrame(rows, columns=EVENT_COLUMNS)
     if len(events):
         events = events.astype({"snapshot": "int64", "cluster": "int64", "other": "int64",
@@ -461,11 +651,17 @@ def _events_and_tree(steps, infos, major_fraction):
     tracks = tracks.sort_values(["cluster", "snapshot"]).reset_index(drop=True)
     tracks.attrs["units"] = {"time": "Myr", "mass": "Msun", "x": "pc", "y": "pc", "z": "pc",
                              "vx": "pc/Myr", "vy": "pc/Myr", "vz": "pc/Myr"}
-    return events, g, tracks
+    budget = pd.DataFrame(budget, columns=BUDGET_COLUMNS)
+    budget = budget.sort_values(["snapshot", "cluster"], kind="stable").reset_index(drop=True)
+    budget.attrs["units"] = dict({c: "Msun" for c in BUDGET_COLUMNS[4:]}, time="Myr",
+                                 t_before="Myr")
+    bridges = pd.DataFrame(bridges, columns=BRIDGE_COLUMNS)
+    return events, g, tracks, budget, bridges
 
 
-def _lifetimes(tracks, events, n_snap):
+def _lifetimes(tracks, events, bridges, n_snap):
     rows = []
+    n_bridged = bridges.groupby("cluster")["n_missing"].sum().to_dict() if len(bridges) else {}
     for c, grp in tracks.groupby("cluster"):
         first, last = int(grp.snapshot.min()), int(grp.snapshot.max())
         ev_start = events[(events.cluster == c) & events.kind.isin(["formation", "split"])
@@ -478,23 +674,29 @@ def _lifetimes(tracks, events, n_snap):
         rows.append(dict(cluster=int(c), t_start=float(grp.time.min()),
                          t_end=float(grp.time.max()),
                          lifetime=float(grp.time.max() - grp.time.min()),
-                         n_snapshots=len(grp), start=start, end=end,
-                         peak_mass=float(grp.mass.max())))
+                         n_snapshots=len(grp), n_bridged=int(n_bridged.get(int(c), 0)),
+                         start=start, end=end, peak_mass=float(grp.mass.max())))
     df = pd.DataFrame(rows, columns=["cluster", "t_start", "t_end", "lifetime", "n_snapshots",
-                                     "start", "end", "peak_mass"])
+                                     "n_bridged", "start", "end", "peak_mass"])
     df.attrs["units"] = {"t_start": "Myr", "t_end": "Myr", "lifetime": "Myr", "peak_mass": "Msun"}
     return df
 
 
 def trace(series, *, direction="backward", smooth_window=2, smooth_from_other=False,
-          major_fraction=0.3, method="potential", **finder_parameters) -> TraceResult:
+          major_fraction=0.3, gap=DEFAULT_GAP, id_pos_tol=3.0, method="potential",
+          **finder_parameters) -> TraceResult:
     """Trace clusters through a snapshot series (thesis 4.2).
 
     Parameters
     ----------
     series : `clustertrace.SnapshotSeries` or sequence of `clustertrace.Snapshot`
-        Time-ordered snapshots with sink columns ``id``, ``pos``, ``mass``
-        (and ``vel`` for the boundness cut).
+        Time-ordered snapshots with sink columns ``pos``, ``mass`` (and
+        ``vel`` for the boundness cut) and ``id``.  Where the files carry no
+        sink ids (Phantom, sphNG), identities are reconstructed from
+        consecutive snapshots by `clustertrace.reconstruct.sink_identities`,
+        the same rule the pipeline's history stage uses, and
+        ``parameters["sink_ids"]`` of the result says "reconstructed"
+        ("file" otherwise).
     direction : {"backward", "forward"}
         How identities are carried from one snapshot to the next (module
         docstring); the thesis uses backward tracing.
@@ -506,6 +708,12 @@ def trace(series, *, direction="backward", smooth_window=2, smooth_from_other=Fa
         only unclustered ones).
     major_fraction : float
         Child contribution above which a merger is major (0.3).
+    gap : int
+        A cluster missing for up to ``gap`` snapshots whose sinks come back
+        together keeps its identity (`_bridge`; docs/finder.md explains the
+        default, 2); 0 switches bridging off.
+    id_pos_tol : float
+        Matching tolerance of reconstructed sink identities (`match_sinks`).
     method : str
         Finder method (`clustertrace.find_clusters`).
     **finder_parameters
@@ -517,7 +725,7 @@ def trace(series, *, direction="backward", smooth_window=2, smooth_from_other=Fa
         Labels per snapshot, events, merger tree, tracks and lifetimes.
     """
     params = _tracing_params(direction, smooth_window, smooth_from_other, major_fraction,
-                             method=method, **finder_parameters)
+                             gap, method=method, **finder_parameters)
     snaps = list(series) if not isinstance(series, Snapshot) else [series]
     if not snaps:
         raise ValueError("series: expected at least one snapshot")
@@ -525,12 +733,31 @@ def trace(series, *, direction="backward", smooth_window=2, smooth_from_other=Fa
     if np.any(np.diff(times) <= 0):
         raise ValueError("series: expected snapshots in strictly increasing time order")
     kw = dict(finder_parameters, method=method)
-    steps = [_read_step(snap, kw) for snap in snaps]
-    return _trace_steps(steps, times, params)
+    ids = [None] * len(snaps)
+    params["sink_ids"] = "file"
+    if any(len(s.sinks) and "id" not in s.sinks for s in snaps):
+        # Phantom, sphNG: no sink ids in the files; the pipeline's identities
+        from .reconstruct import sink_identities
+        ids = sink_identities(snaps, pos_tol=id_pos_tol)
+        params["sink_ids"] = "reconstructed"
+    steps = [_read_step(snap, kw, i) for snap, i in zip(snaps, ids)]
+    res = _trace_steps(steps, times, params)
+    if (not len(res.tracks) and kw.get("check_bound", True)
+            and not any(len(s.gas) for s in snaps)
+            and any(len(s.sinks) and "vel" in s.sinks for s in snaps)):
+        warnings.warn("trace: no cluster found in a series without gas; the boundness "
+                      "cut sees the sinks alone and removes clusters that gas would bind: "
+                      "pass check_bound=False (--set finder.check_bound=false) to skip it",
+                      SinkOnlyWarning, stacklevel=2)
+    return res
+
+
+class SinkOnlyWarning(UserWarning):
+    """A series without gas traced with the sinks-only boundness cut."""
 
 
 def trace_labels(steps, *, direction="backward", smooth_window=2, smooth_from_other=False,
-                 major_fraction=0.3) -> TraceResult:
+                 major_fraction=0.3, gap=DEFAULT_GAP) -> TraceResult:
     """Trace clusters from labels found beforehand (e.g. cached by a pipeline).
 
     Parameters
@@ -540,7 +767,7 @@ def trace_labels(steps, *, direction="backward", smooth_window=2, smooth_from_ot
         ``label`` (finder label, -1 unclustered), ``mass`` [Msun] and ``x``,
         ``y``, ``z`` [pc] (``vx, vy, vz`` [pc/Myr] optional), and the
         snapshot time [Myr] in ``attrs["time"]``.
-    direction, smooth_window, smooth_from_other, major_fraction
+    direction, smooth_window, smooth_from_other, major_fraction, gap
         As in `trace`.
 
     Returns
@@ -549,7 +776,7 @@ def trace_labels(steps, *, direction="backward", smooth_window=2, smooth_from_ot
         The same as `trace` gives for snapshots whose finder labels these are.
     """
     params = _tracing_params(direction, smooth_window, smooth_from_other, major_fraction,
-                             method="precomputed")
+                             gap, method="precomputed")
     built = []
     for k, df in enumerate(steps):
         if "time" not in df.attrs:
@@ -567,7 +794,8 @@ def trace_labels(steps, *, direction="backward", smooth_window=2, smooth_from_ot
     return _trace_steps(built, times, params)
 
 
-def _tracing_params(direction, smooth_window, smooth_from_other, major_fraction, **extra):
+def _tracing_params(direction, smooth_window, smooth_from_other, major_fraction, gap,
+                    **extra):
     """Check the tracing parameters; return them as the result's ``parameters``."""
     if direction not in ("backward", "forward"):
         raise ValueError(f"direction: expected 'backward' or 'forward', got {direction!r}")
@@ -575,23 +803,28 @@ def _tracing_params(direction, smooth_window, smooth_from_other, major_fraction,
         raise ValueError(f"smooth_window: expected an integer >= 0, got {smooth_window}")
     if not 0 < major_fraction < 1:
         raise ValueError(f"major_fraction: expected a number in (0, 1), got {major_fraction}")
+    if int(gap) != gap or gap < 0:
+        raise ValueError(f"gap: expected an integer >= 0 (snapshots), got {gap}")
     return dict(direction=direction, smooth_window=int(smooth_window),
                 smooth_from_other=bool(smooth_from_other),
-                major_fraction=float(major_fraction), **extra)
+                major_fraction=float(major_fraction), gap=int(gap), **extra)
 
 
 def _trace_steps(steps, times, params) -> TraceResult:
     direction = params["direction"]
     smooth_window = params["smooth_window"]
-    infos = _trace_labels(steps, direction, "raw")
+    gap = params["gap"]
+    infos = _trace_labels(steps, direction, "raw", gap)
     if smooth_window >= 2:
         _smooth(steps, int(smooth_window), params["smooth_from_other"])
         for s in steps:
             s.smoothed = s.labels.copy()
-        infos = _trace_labels(steps, direction, "smoothed")
-    events, tree, tracks = _events_and_tree(steps, infos, params["major_fraction"])
-    lifetimes = _lifetimes(tracks, events, len(steps))
+        infos = _trace_labels(steps, direction, "smoothed", gap)
+    events, tree, tracks, budget, bridges = _events_and_tree(steps, infos,
+                                                             params["major_fraction"])
+    lifetimes = _lifetimes(tracks, events, bridges, len(steps))
     labels = [pd.Series(s.labels, index=pd.Index(s.ids, name="sink"), name="cluster")
               for s in steps]
     raw = [pd.Series(s.raw, index=pd.Index(s.ids, name="sink"), name="label") for s in steps]
-    return TraceResult(times, labels, raw, events, tree, tracks, lifetimes, params)
+    return TraceResult(times, labels, raw, events, tree, tracks, lifetimes, budget, bridges,
+                       params)

@@ -37,40 +37,61 @@ def fig_6_9(tracks, events, lifetimes):
     """Fig. 6.9: the mass merger tree.
 
     Cluster mass against time; lines join each traced cluster's successive
-    snapshots, coloured by the cluster's lifetime along its main branch; merger
-    points as dots, red for major (> 30 %) and blue for minor mergers.
+    snapshots, coloured by the cluster's lifetime along its main branch
+    (dashed across snapshots where it was missing and bridged); merger points
+    as dots, red for major (> 30 %) and blue for minor mergers; sinks passed
+    from one cluster to another that goes on (``transfer`` events, e.g. part
+    of a cluster joining another) as grey triangles on the losing cluster's
+    line, so every drop in a cluster's mass is marked by the event behind it.
 
     Parameters
     ----------
     tracks : pandas.DataFrame
         ``cluster, snapshot, time, mass`` per traced cluster and snapshot.
     events : pandas.DataFrame
-        The tracer's events (``kind``, ``time``, ``cluster``, ``mass_cluster``,
-        ``mass_other``, ``major``...).
+        The tracer's events (``kind``, ``time``, ``cluster``, ``other``,
+        ``mass``, ``major``...).
     lifetimes : pandas.DataFrame
         ``cluster`` and ``lifetime`` [Myr].
     """
     fig, ax = new_figure()
     life = dict(zip(lifetimes["cluster"], lifetimes["lifetime"]))
-    segs, vals = [], []
+    segs, vals, gaps = [], [], []
     for c, g in tracks.sort_values("snapshot").groupby("cluster"):
         pts = g[["time", "mass"]].to_numpy()
-        for a, b in zip(pts[:-1], pts[1:]):
-            segs.append([a, b])
-            vals.append(life.get(c, 0.0))
+        snap = g["snapshot"].to_numpy()
+        for k in range(len(pts) - 1):
+            (gaps if snap[k + 1] - snap[k] > 1 else segs).append([pts[k], pts[k + 1]])
+            if snap[k + 1] - snap[k] == 1:
+                vals.append(life.get(c, 0.0))
     if segs:
         lc = LineCollection(segs, array=np.asarray(vals), cmap="viridis", lw=1.5)
         ax.add_collection(lc)
         fig.colorbar(lc, ax=ax, label="lifetime [Myr]")
+    if gaps:
+        ax.add_collection(LineCollection(gaps, colors="0.5", lw=1.0, linestyles="--",
+                                         label="missing, bridged"))
+    at = tracks.set_index(["cluster", "snapshot"])["mass"]
     mer = events[events["kind"] == "merger"]
     if len(mer):
         merged = mer.merge(tracks[["cluster", "snapshot", "mass"]].rename(
             columns={"mass": "m_merged"}), on=["cluster", "snapshot"], how="left")
         major = merged["major"].astype(bool)
-        ax.scatter(merged.loc[major, "time"], merged.loc[major, "m_merged"], c="r", s=25,
-                   zorder=3, label="major merger")
-        ax.scatter(merged.loc[~major, "time"], merged.loc[~major, "m_merged"], c="b",
-                   s=25, zorder=3, label="minor merger")
+        for sel, colour, label in ((major, "r", "major merger"), (~major, "b", "minor merger")):
+            if sel.any():
+                ax.scatter(merged.loc[sel, "time"], merged.loc[sel, "m_merged"], c=colour,
+                           s=25, zorder=3, label=label)
+    tr = events[events["kind"] == "transfer"]
+    if len(tr):
+        passed = tr.groupby(["other", "snapshot"]).agg(time=("time", "first"),
+                                                      mass=("mass", "sum")).reset_index()
+        keys = list(zip(passed["other"], passed["snapshot"]))
+        on_line = np.array([k in at.index for k in keys])
+        y = np.array([at.loc[k] if ok else np.nan for k, ok in zip(keys, on_line)])
+        ax.scatter(passed["time"][on_line], y[on_line], marker="v", c="0.4",
+                   s=(12 + 40 * passed["mass"] / passed["mass"].max())[on_line], zorder=3,
+                   label="sinks passed to another cluster")
+    if len(mer) or len(tr) or gaps:
         ax.legend(loc="upper left")
     ax.autoscale()
     ax.set_yscale("log")

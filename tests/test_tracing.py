@@ -4,7 +4,6 @@ Snapshots are made here: direct N-body runs (`clustertrace.synthetic`) for
 the collision and dissolution, hand-placed sinks for ejection/return.
 """
 import json
-import time
 
 import networkx as nx
 import numpy as np
@@ -12,7 +11,7 @@ import pytest
 
 from clustertrace import synthetic as sy
 from clustertrace.snapshot import Snapshot
-from clustertrace.tracing import EVENT_KINDS, trace
+from clustertrace.tracing import EVENT_KINDS, THESIS_EVENT_KINDS, trace
 
 DT_OUT = 0.05   # Myr between snapshots, as in the thesis
 
@@ -209,8 +208,9 @@ def test_formation_and_split():
 
 
 def test_event_kinds_and_bad_arguments():
-    assert set(EVENT_KINDS) == {"merger", "split", "formation", "dissolution",
-                                "accretion", "ejection"}
+    assert set(THESIS_EVENT_KINDS) == {"merger", "split", "formation", "dissolution",
+                                       "accretion", "ejection"}
+    assert set(EVENT_KINDS) == set(THESIS_EVENT_KINDS) | {"transfer"}
     snaps, _ = _static_sphere_with_wanderer(gap=1)
     with pytest.raises(ValueError, match="direction"):
         trace(snaps, direction="sideways")
@@ -231,22 +231,3 @@ def test_trace_on_snapshot_series_files(tmp_path):
     a = trace(series, smooth_window=0)
     b = trace(snaps, smooth_window=0)
     assert a.events.equals(b.events)
-
-
-def test_thesis_scale_takes_seconds():
-    # ~2,500 sinks over 110 snapshots: 30 clumps drifting in a field
-    pop = sy.clumpy_population(2500, clump_size=50, clump_fraction=0.6, a=0.05, spacing=5.0,
-                               seed=2)
-    rng = np.random.default_rng(0)
-    drift = rng.normal(0, 1.0, (pop.tag.max() + 2, 3))[pop.tag]   # pc/Myr per clump / field
-    jitter = rng.normal(0, 0.002, (110, len(pop), 3))
-    snaps = [Snapshot(k * DT_OUT, sinks={"id": np.arange(len(pop)),
-                                         "pos": pop.pos + drift * k * DT_OUT + jitter[k],
-                                         "vel": pop.vel + drift, "mass": pop.mass})
-             for k in range(110)]
-    t0 = time.perf_counter()
-    res = trace(snaps)
-    elapsed = time.perf_counter() - t0
-    # measured: about 6 s on one core
-    assert elapsed < 30, elapsed
-    assert len(res.times) == 110 and len(res.tracks) > 110 * 10

@@ -32,11 +32,15 @@ DEFAULTS: dict[str, dict] = {
         "r_pot_out": 2.0,        # outer radius of the potentials [pc]
         "epsilon": 0.05,         # potential smoothing length [pc]
         "min_members": 6,        # minimum sinks per cluster
+        "enclosed": "spherical",  # reading of eq. 4.2: "spherical" or "literal"
+        "beyond": "none",        # enclosed potential beyond R_pot_out: "none" or "flat"
+        "check_bound": True,     # remove unbound clusters (sinks only: no gas binds them)
     },
     "tracing": {
         "direction": "backward",  # "backward" (thesis) or "forward"
         "window": 2,              # membership smoothing window [snapshots]
         "major_fraction": 0.3,    # child mass fraction above which a merger is major
+        "gap": 2,                 # snapshots a cluster may be missing and keep its identity
     },
     "history": {
         "mode": "auto",           # "auto", "exact" (event logs), "reconstruct", "none"

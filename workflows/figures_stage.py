@@ -505,6 +505,10 @@ def key_numbers(result: PipelineResult) -> dict:
     mer = events[events["kind"] == "merger"]
     major = mer["major"].astype(bool) if len(mer) else pd.Series(dtype=bool)
     key["mergers (major / minor)"] = f"{int(major.sum())} / {int((~major).sum())}"
+    key["sink transfers between clusters"] = int((events["kind"] == "transfer").sum())
+    mf = result.manifest("trace")
+    if "bridges" in mf:
+        key["cluster gaps bridged"] = int(mf["bridges"])
     if result.has("cluster_table", "final"):
         final = result.table("cluster_table", "final")
         key["clusters at the end"] = int(len(final))

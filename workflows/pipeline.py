@@ -50,7 +50,7 @@ from .cache import (Store, atomic_write_json, fingerprint_file, load_table, make
 from .config import load_config
 
 # Bump a stage's version when its output changes for the same inputs.
-STAGE_VERSIONS = {"series": 1, "history": 1, "clusters": 2, "trace": 1,
+STAGE_VERSIONS = {"series": 1, "history": 1, "clusters": 2, "trace": 2,
                   "potential_change": 1, "totals": 1, "sink_table": 1,
                   "cluster_table": 1, "cluster_reservoirs": 1, "reservoirs": 1,
                   "presink": 1, "timescales": 1, "density_mass": 1, "figure_data": 1,
@@ -183,7 +183,7 @@ def clusters_task(path, fmt, finder_cfg, folder, sink_ids=None):
     cfg = dict(finder_cfg)
     method = cfg.pop("method")
     if method != "potential":
-        cfg = {k: cfg[k] for k in ("min_members", "epsilon")}
+        cfg = {k: cfg[k] for k in ("min_members", "epsilon", "check_bound")}
     if n:
         if sink_ids is not None:
             ids = np.asarray(sink_ids, np.int64)
@@ -244,7 +244,8 @@ class PipelineResult:
         return load_table(os.path.join(self.cluster_folders[i], "clusters.h5"))
 
     def trace_table(self, name) -> pd.DataFrame:
-        """A table of the trace stage: ``events``, ``tracks``, ``lifetimes``, ``labels``."""
+        """A table of the trace stage: ``events``, ``tracks``, ``lifetimes``, ``labels``,
+        ``budget`` or ``bridges`` (`clustertrace.tracing.TraceResult`)."""
         return load_table(os.path.join(self.trace_folder, f"{name}.h5"))
 
     def manifest(self, stage) -> dict:
@@ -647,6 +648,8 @@ class Pipeline:
         save_table(res.events, os.path.join(folder, "events.h5"))
         save_table(res.tracks, os.path.join(folder, "tracks.h5"))
         save_table(res.lifetimes.reset_index(), os.path.join(folder, "lifetimes.h5"))
+        save_table(res.budget, os.path.join(folder, "budget.h5"))
+        save_table(res.bridges, os.path.join(folder, "bridges.h5"))
         labels = pd.concat([pd.DataFrame({"snapshot": i, "time": res.times[i],
                                           "sink_id": lab.index.to_numpy(),
                                           "cluster": lab.to_numpy()})
@@ -656,6 +659,7 @@ class Pipeline:
         res.to_json(os.path.join(folder, "tree.json"))
         counts = res.events["kind"].value_counts().to_dict()
         self.store.finish("trace", key, {"events": {k: int(v) for k, v in counts.items()},
+                                         "bridges": int(len(res.bridges)),
                                          "n_clusters": int(res.tracks["cluster"].nunique())
                                          if len(res.tracks) else 0})
         bar.update(1, f"{len(res.events)} events")
@@ -1033,7 +1037,7 @@ class Pipeline:
             steps = [load_table(os.path.join(f, "sinks.h5")) for f in cluster_folders]
             self._memo["trace_result"] = trace_labels(
                 steps, direction=tcfg["direction"], smooth_window=tcfg["window"],
-                major_fraction=tcfg["major_fraction"])
+                major_fraction=tcfg["major_fraction"], gap=tcfg["gap"])
         return self._memo["trace_result"]
 
     def stage_associations(self, cluster_folders):

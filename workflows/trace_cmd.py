@@ -75,7 +75,9 @@ def summary_lines(result, figs, seconds):
              f"({k['sink mass at the end [Msun]']} Msun)",
              f"[trace] clusters found: {k['traced clusters']} traced, "
              f"{k.get('clusters at the end', 0)} at the end; "
-             f"mergers (major / minor): {k['mergers (major / minor)']}"]
+             f"mergers (major / minor): {k['mergers (major / minor)']}; "
+             f"gaps bridged: {k.get('cluster gaps bridged', 0)}; "
+             f"sink transfers: {k.get('sink transfers between clusters', 0)}"]
     if "most massive final cluster: sink mass [Msun]" in k:
         lines.append(f"[trace] most massive final cluster: "
                      f"{k['most massive final cluster: sink mass [Msun]']} Msun in "
