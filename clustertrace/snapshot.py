@@ -315,6 +315,35 @@ def _as_pset(kind, obj, source):
     return ParticleSet(kind, n, data=data, source=source)
 
 
+@dataclass(frozen=True)
+class SeriesEntry:
+    """What `clustertrace.open_series` read of one file of a series.
+
+    Enough to order the series and count its particles, without opening the
+    snapshot again.  ``n_gas``, ``n_sinks`` and ``has_events`` are None when
+    unknown (a series built from paths and times only).
+
+    Attributes
+    ----------
+    path : str
+    time : float
+        [Myr], as ``open_snapshot(path).time``.
+    format : str or None
+        The registered format the file is opened with.
+    n_gas, n_sinks : int or None
+        ``len(snap.gas)``, ``len(snap.sinks)``.
+    has_events : bool or None
+        ``snap.has_events``.
+    """
+
+    path: str
+    time: float
+    format: str | None = None
+    n_gas: int | None = None
+    n_sinks: int | None = None
+    has_events: bool | None = None
+
+
 class SnapshotSeries(Sequence):
     """Snapshots ordered by time, opened one at a time on demand.
 
@@ -331,12 +360,22 @@ class SnapshotSeries(Sequence):
     times : sequence of float
         Time of each file [Myr], already read; the series is sorted by it and
         must be strictly increasing.
+    entries : sequence of SeriesEntry, optional
+        What was read of each file (same order as ``paths``); by default only
+        path and time are known.  ``series.entries[i]`` describes
+        ``series[i]`` without opening it.
     """
 
-    def __init__(self, paths, opener, times):
+    def __init__(self, paths, opener, times, entries=None):
         order = np.argsort(np.asarray(times, dtype=float), kind="stable")
         self.paths = [str(paths[i]) for i in order]
         self.times = np.asarray(times, dtype=float)[order]
+        if entries is None:
+            self.entries = [SeriesEntry(p, float(t)) for p, t in zip(self.paths, self.times)]
+        else:
+            if len(entries) != len(self.paths):
+                raise ValueError(f"{len(entries)} entries for {len(self.paths)} paths")
+            self.entries = [entries[i] for i in order]
         self._opener = opener
         same = np.nonzero(np.diff(self.times) <= 0)[0]
         if len(same):
@@ -353,7 +392,8 @@ class SnapshotSeries(Sequence):
         if isinstance(i, slice):
             idx = range(len(self))[i]
             return SnapshotSeries([self.paths[j] for j in idx], self._opener,
-                                  [self.times[j] for j in idx])
+                                  [self.times[j] for j in idx],
+                                  [self.entries[j] for j in idx])
         return self._opener(self.paths[i])
 
     def __repr__(self):

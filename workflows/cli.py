@@ -21,12 +21,34 @@ import time
 
 def _cmd_info(args):
     from clustertrace import open_series, open_snapshot
+    from clustertrace.snapshot import ParticleSet, Snapshot
     from clustertrace.summary import describe_series, describe_snapshot
     path = args.path
     if os.path.isfile(path):
         print(describe_snapshot(open_snapshot(path, format=args.format)))
-    else:
-        print(describe_series(open_series(path, format=args.format)))
+        return 0
+    series = open_series(path, format=args.format)
+
+    class Rows:
+        """The series as `describe_series` reads it.  The first snapshot is
+        opened (its columns and units are shown); a row needs only time and
+        counts, which open_series has read (``series.entries``), so a file is
+        opened again only when they are unknown or it has event logs (whose
+        counts the row shows)."""
+        paths, times = series.paths, series.times
+
+        def __len__(self):
+            return len(series)
+
+        def __getitem__(self, i):
+            e = series.entries[i]
+            if i == 0 or e.has_events is not False or e.n_gas is None or e.n_sinks is None:
+                return series[i]
+            return Snapshot(e.time, ParticleSet("gas", e.n_gas, source=e.path),
+                            ParticleSet("sinks", e.n_sinks, source=e.path),
+                            path=e.path, format=e.format)
+
+    print(describe_series(Rows()))
     return 0
 
 

@@ -15,11 +15,13 @@ the final name.
 """
 from __future__ import annotations
 
+import functools
 import json
 import os
 import tempfile
 
 import h5py
+from h5py import h5d
 import numpy as np
 import pandas as pd
 import astropy.units as u
@@ -27,7 +29,8 @@ import astropy.units as u
 from .. import units as cu
 from ..errors import FormatError, SnapshotError
 from ..snapshot import (ACCRETION_COLUMNS, SCHEMAS, EventLog, ParticleSet,
-                        Snapshot)
+                        SeriesEntry, Snapshot)
+from . import hdf5_header as h5h
 from .registry import Format, open_hdf5, register
 
 FORMAT_NAME = "clustertrace"
@@ -41,12 +44,21 @@ def _unit_string(unit):
     return "" if unit is None else unit.to_string()
 
 
+@functools.lru_cache(maxsize=512)
+def _unit_factor(unit_str, code_unit):
+    # parsing a unit string costs astropy ~1 ms; a series repeats the same few
+    return float(u.Unit(unit_str).to(code_unit))
+
+
 def _factor(path, field, unit_str, code_unit):
     """Conversion factor from the unit stored in the file to the code unit."""
     if code_unit is None:
         return 1.0
     try:
-        return float(u.Unit(unit_str).to(code_unit))
+        try:
+            return _unit_factor(unit_str, code_unit)
+        except TypeError:  # an unhashable attribute value: not cached
+            return float(u.Unit(unit_str).to(code_unit))
     except (ValueError, u.UnitsError) as exc:
         raise SnapshotError(path, field, f"a unit convertible to {code_unit}; "
                             f"found {unit_str!r}") from exc
@@ -152,6 +164,44 @@ def sniff(path) -> bool:
         return False
 
 
+def index(path, **kwargs) -> SeriesEntry | None:
+    """Time, particle counts and presence of event logs, for `open_series`.
+
+    One open and six attribute reads (format, format_version, time,
+    time_unit, the two group counts); the columns are not looked at (that is
+    `read_snapshot`'s job, when the snapshot is opened).  None whenever the
+    file is not plainly one of ours -- what `sniff` rejects, or anything
+    `read_snapshot` would treat differently (a missing count, another version,
+    another attribute type) -- so that the caller falls back to sniffing and
+    reading it.  Never raises.
+    """
+    path = os.fspath(path)
+    if not h5h.starts_like_hdf5(path):
+        return None
+    try:
+        fid = h5h.open_readonly(path)
+    except Exception:
+        return None
+    try:
+        root = h5h.root(fid)
+        if h5h.vlen_str(root, "format") != FORMAT_NAME:
+            return None
+        if int(h5h.scalar(root, "format_version")) != FORMAT_VERSION:
+            return None
+        time = float(h5h.scalar(root, "time")) * _unit_factor(
+            h5h.vlen_str(root, "time_unit"), cu.TIME)
+        counts = []
+        for kind in ("gas", "sinks"):
+            grp = h5h.group(root, kind)
+            counts.append(0 if grp is None else int(h5h.scalar(grp, "count")))
+        has_events = h5h.has_link(root, "events")
+    except Exception:
+        return None
+    finally:
+        fid.close()
+    return SeriesEntry(path, time, FORMAT_NAME, counts[0], counts[1], has_events)
+
+
 def read_snapshot(path) -> Snapshot:
     """Open a snapshot of our format lazily (header only).
 
@@ -194,19 +244,26 @@ def read_snapshot(path) -> Snapshot:
                 grp[names[0]].shape[0] if names else 0)
             factors = {}
             for name in names:
-                ds = grp[name]
                 field = f"/{kind}/{name}"
-                if ds.ndim == 0 or ds.shape[0] != n:
-                    raise SnapshotError(path, field, f"{n} rows (the group count),"
-                                        f" found shape {ds.shape}")
-                if "unit" not in ds.attrs:
-                    raise SnapshotError(path, f"{field}.attrs['unit']",
-                                        "a unit attribute; missing")
+                fast = _shape_and_unit(grp, name)
+                if fast is None:  # not a plain dataset with a string unit: via h5py
+                    ds = grp[name]
+                    if ds.ndim == 0 or ds.shape[0] != n:
+                        raise SnapshotError(path, field, f"{n} rows (the group count),"
+                                            f" found shape {ds.shape}")
+                    if "unit" not in ds.attrs:
+                        raise SnapshotError(path, f"{field}.attrs['unit']",
+                                            "a unit attribute; missing")
+                    unit = ds.attrs["unit"]
+                else:
+                    shape, unit = fast
+                    if len(shape) == 0 or shape[0] != n:
+                        raise SnapshotError(path, field, f"{n} rows (the group count),"
+                                            f" found shape {shape}")
                 spec = SCHEMAS[kind].get(name)
-                factors[name] = _factor(path, field, ds.attrs["unit"],
-                                        spec[2] if spec else None)
-                if ds.attrs["unit"]:
-                    units[f"{kind}/{name}"] = ds.attrs["unit"]
+                factors[name] = _factor(path, field, unit, spec[2] if spec else None)
+                if unit:
+                    units[f"{kind}/{name}"] = unit
             psets[kind] = ParticleSet(kind, n, names, loader=_Loader(path, kind, factors),
                                       source=path)
         events = None
@@ -215,6 +272,18 @@ def read_snapshot(path) -> Snapshot:
             events = _EventReader(path, since, time)
     return Snapshot(time, psets["gas"], psets["sinks"], units=units, meta=meta,
                     events=events, path=path, format=FORMAT_NAME)
+
+
+def _shape_and_unit(grp, name):
+    """(shape, unit attribute) of dataset ``grp[name]`` through `hdf5_header`
+    (a third of h5py's high-level cost), or None when it is not a dataset with
+    a scalar string ``unit`` attribute."""
+    try:
+        ds = h5d.open(grp.id, name.encode())
+        shape = ds.shape
+        return None if shape is None else (shape, h5h.vlen_str(ds, "unit"))
+    except Exception:
+        return None
 
 
 class _Loader:
@@ -305,4 +374,5 @@ def _check_protosinks(path, sid, off, mids, proto):
 
 
 register(Format(FORMAT_NAME, sniff, lambda path, **kw: read_snapshot(path),
-                "clustertrace HDF5 snapshot (docs/format.md)"))
+                "clustertrace HDF5 snapshot (docs/format.md)", index=index,
+                exclusive=True))

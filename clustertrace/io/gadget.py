@@ -45,14 +45,17 @@ from __future__ import annotations
 
 import os
 import re
+from contextlib import nullcontext
 
 import h5py
+from h5py import h5d, h5o
 import numpy as np
 
 from ..errors import FormatError, SnapshotError
-from ..snapshot import ParticleSet, Snapshot
+from ..snapshot import ParticleSet, SeriesEntry, Snapshot
 from .fortran import CGSUnits
 from .phantom_hdf5 import guarded, guarded_loader, is_hdf5
+from . import hdf5_header as h5h
 from .registry import Format, open_hdf5, register
 
 FORMAT_NAME = "gadget-hdf5"
@@ -114,22 +117,161 @@ def sniff(path) -> bool:
         return False
 
 
-def _units_from_file(f, path):
-    hd = f["Header"]
-    for grp, keys, where in ((hd, ("UnitLength_In_CGS", "UnitMass_In_CGS",
-                                   "UnitVelocity_In_CGS"), "/Header"),
-                             (f.get("Units"), ("UnitLength_in_cm", "UnitMass_in_g",
-                                               "UnitVelocity_in_cm_per_s"), "/Units"),
-                             (f.get("Parameters"), ("UnitLength_in_cm", "UnitMass_in_g",
-                                                    "UnitVelocity_in_cm_per_s"),
-                              "/Parameters")):
-        if not isinstance(grp, h5py.Group):
-            continue
-        if all(k in grp.attrs for k in keys):
-            L, M, V = (float(np.asarray(grp.attrs[k]).reshape(-1)[0]) for k in keys)
+class _Attrs:
+    """Attributes of the groups /Header, /Units and /Parameters, through h5py
+    (``has(group, name)``, ``get(group, name, default)``; a group that is
+    absent or not a group has no attributes)."""
+
+    def __init__(self, f):
+        self.f, self._groups = f, {}
+
+    def _group(self, where):
+        if where not in self._groups:
+            g = self.f.get(where)
+            self._groups[where] = g if isinstance(g, h5py.Group) else None
+        return self._groups[where]
+
+    def has(self, where, name):
+        g = self._group(where)
+        return g is not None and name in g.attrs
+
+    def get(self, where, name, default=None):
+        g = self._group(where)
+        return default if g is None else _attr(g, name, default)
+
+    def raw(self, where, name):
+        return self._group(where).attrs[name]
+
+
+class _FastAttrs(_Attrs):
+    """The same through `hdf5_header` (numeric attributes only; anything else
+    raises `hdf5_header.Unsupported`), for `index`."""
+
+    def __init__(self, root, header):
+        self.root, self._groups = root, {"Header": header}
+
+    def _group(self, where):
+        if where not in self._groups:
+            self._groups[where] = h5h.group(self.root, where)
+        return self._groups[where]
+
+    def has(self, where, name):
+        g = self._group(where)
+        return g is not None and h5h.has_attr(g, name)
+
+    def get(self, where, name, default=None):
+        g = self._group(where)
+        return default if g is None else h5h.number(g, name, default)
+
+    def raw(self, where, name):
+        return h5h.number(self._group(where), name)
+
+
+_UNIT_SOURCES = (("Header", ("UnitLength_In_CGS", "UnitMass_In_CGS", "UnitVelocity_In_CGS")),
+                 ("Units", ("UnitLength_in_cm", "UnitMass_in_g", "UnitVelocity_in_cm_per_s")),
+                 ("Parameters", ("UnitLength_in_cm", "UnitMass_in_g",
+                                 "UnitVelocity_in_cm_per_s")))
+
+
+def _units_from_attrs(attrs, path):
+    for grp, keys in _UNIT_SOURCES:
+        where = "/" + grp
+        if all(attrs.has(grp, k) for k in keys):
+            L, M, V = (float(np.asarray(attrs.raw(grp, k)).reshape(-1)[0]) for k in keys)
             return CGSUnits(L, M, L / V if V else float("nan"),
                             source=f"{where} {', '.join(keys)}").check(path, where + " units")
     return None
+
+
+def _units_from_file(f, path):
+    return _units_from_attrs(_Attrs(f), path)
+
+
+def _units_and_time(attrs, path, units, hubble_scaling):
+    """The file's units (after any HubbleParam scaling) and its time [Myr].
+
+    Shared by `read_gadget` and `index` (which read the attributes in
+    different ways), so that both give the same time.
+    """
+    U = CGSUnits.from_user(units, path) if units is not None else _units_from_attrs(attrs, path)
+    if U is None:
+        raise SnapshotError(path, "/Header.attrs['UnitLength_In_CGS'] (or /Units, "
+                            "/Parameters UnitLength_in_cm ...)",
+                            "unit information (length, mass, velocity in cgs); the file"
+                            " declares none. Pass units={'length': 1*u.kpc, 'mass': "
+                            "1e10*u.Msun, 'velocity': 1*u.km/u.s} (or whatever the run "
+                            "used); the suite never assumes kpc")
+    comoving = attrs.get("Header", "ComovingIntegrationOn")
+    if comoving is None:
+        comoving = attrs.get("Parameters", "ComovingIntegrationOn")
+    time_raw = float(np.asarray(attrs.get("Header", "Time", np.nan)).reshape(-1)[0])
+    z = float(np.asarray(attrs.get("Header", "Redshift", 0.0)).reshape(-1)[0])
+    if comoving is not None:
+        cosmo = bool(int(np.asarray(comoving).reshape(-1)[0]))
+    else:
+        cosmo = z > 0 and abs(time_raw * (1 + z) - 1) < 1e-6
+    if cosmo:
+        raise SnapshotError(path, "/Header.attrs['ComovingIntegrationOn'/'Time']",
+                            "a non-cosmological run (physical units, Time a time); "
+                            "this file is comoving (Time is the scale factor), which "
+                            "the suite does not support")
+    if not np.isfinite(time_raw):
+        raise SnapshotError(path, "/Header.attrs['Time']", "the simulation time; missing")
+    hub = float(np.asarray(attrs.get("Header", "HubbleParam", 1.0)).reshape(-1)[0])
+    hfac = 1.0
+    if hub not in (0.0, 1.0):
+        if hubble_scaling is None:
+            raise SnapshotError(path, "/Header.attrs['HubbleParam']",
+                                f"HubbleParam = 1 in a non-cosmological run; found "
+                                f"{hub}. Pass hubble_scaling=True to divide lengths, "
+                                "masses and times by it, or False to ignore it")
+        if hubble_scaling:
+            hfac = hub
+    if hfac != 1.0:
+        U = CGSUnits(U.length_cm / hfac, U.mass_g / hfac, U.time_s / hfac,
+                     source=U.source + f", divided by HubbleParam={hfac}")
+    return U, time_raw * U.time
+
+
+def index(path, *, units=None, sink_type=5, hubble_scaling=None) -> SeriesEntry | None:
+    """Time and particle counts of a single-file snapshot, for `open_series`.
+
+    One open and the header attributes that give the time (units, cosmology
+    flags, HubbleParam, Time) and the counts (NumPart_ThisFile; 0 for a type
+    whose PartType group is absent, as `read_gadget` reads it).  The datasets
+    are not looked at.  None whenever the file is not plainly a single-file
+    GADGET-style snapshot that `sniff` accepts, or anything in the header
+    needs `read_gadget`'s handling (a multi-file snapshot, a SWIFT or
+    ``Code`` marker, a non-numeric attribute, an error to report): the caller
+    then sniffs and reads it.  Never raises.
+    """
+    path = os.fspath(path)
+    if not h5h.starts_like_hdf5(path):
+        return None
+    try:
+        fid = h5h.open_readonly(path)
+    except Exception:
+        return None
+    try:
+        root = h5h.root(fid)
+        hd = h5h.group(root, "Header")
+        if hd is None or h5h.has_attr(root, "format") or h5h.has_link(root, "Code") \
+                or h5h.has_attr(hd, "Code"):
+            return None   # not GADGET (or SWIFT, or ours): sniff and read_gadget decide
+        numpart = h5h.number(hd, "NumPart_ThisFile").reshape(-1)
+        nfiles = int(np.asarray(h5h.number(hd, "NumFilesPerSnapshot", 1)).reshape(-1)[0])
+        if nfiles > 1:
+            return None
+        _, time = _units_and_time(_FastAttrs(root, hd), path, units, hubble_scaling)
+        counts = []
+        for t in (0, sink_type):
+            present = h5h.group(root, f"PartType{t}") is not None
+            counts.append(int(numpart[t]) if present and t < numpart.size else 0)
+    except Exception:
+        return None
+    finally:
+        fid.close()
+    return SeriesEntry(path, time, FORMAT_NAME, counts[0], counts[1], False)
 
 
 def _count(hd, name, t):
@@ -177,68 +319,55 @@ def read_gadget(path, *, units=None, sink_type=5, hubble_scaling=None) -> Snapsh
             if missing:
                 raise SnapshotError(missing[0], "file", f"part of a {nfiles}-file snapshot"
                                     f" (NumFilesPerSnapshot of {path}); missing")
-        U = CGSUnits.from_user(units, path) if units is not None else _units_from_file(f, path)
-        if U is None:
-            raise SnapshotError(path, "/Header.attrs['UnitLength_In_CGS'] (or /Units, "
-                                "/Parameters UnitLength_in_cm ...)",
-                                "unit information (length, mass, velocity in cgs); the file"
-                                " declares none. Pass units={'length': 1*u.kpc, 'mass': "
-                                "1e10*u.Msun, 'velocity': 1*u.km/u.s} (or whatever the run "
-                                "used); the suite never assumes kpc")
-        params = f.get("Parameters")
-        comoving = _attr(hd, "ComovingIntegrationOn")
-        if comoving is None and isinstance(params, h5py.Group):
-            comoving = _attr(params, "ComovingIntegrationOn")
-        time_raw = float(np.asarray(_attr(hd, "Time", np.nan)).reshape(-1)[0])
-        z = float(np.asarray(_attr(hd, "Redshift", 0.0)).reshape(-1)[0])
-        if comoving is not None:
-            cosmo = bool(int(np.asarray(comoving).reshape(-1)[0]))
-        else:
-            cosmo = z > 0 and abs(time_raw * (1 + z) - 1) < 1e-6
-        if cosmo:
-            raise SnapshotError(path, "/Header.attrs['ComovingIntegrationOn'/'Time']",
-                                "a non-cosmological run (physical units, Time a time); "
-                                "this file is comoving (Time is the scale factor), which "
-                                "the suite does not support")
-        if not np.isfinite(time_raw):
-            raise SnapshotError(path, "/Header.attrs['Time']", "the simulation time; missing")
-        hub = float(np.asarray(_attr(hd, "HubbleParam", 1.0)).reshape(-1)[0])
-        hfac = 1.0
-        if hub not in (0.0, 1.0):
-            if hubble_scaling is None:
-                raise SnapshotError(path, "/Header.attrs['HubbleParam']",
-                                    f"HubbleParam = 1 in a non-cosmological run; found "
-                                    f"{hub}. Pass hubble_scaling=True to divide lengths, "
-                                    "masses and times by it, or False to ignore it")
-            if hubble_scaling:
-                hfac = hub
-        if hfac != 1.0:
-            U = CGSUnits(U.length_cm / hfac, U.mass_g / hfac, U.time_s / hfac,
-                         source=U.source + f", divided by HubbleParam={hfac}")
-        time = time_raw * U.time
+        U, time = _units_and_time(_Attrs(f), path, units, hubble_scaling)
         mtab = np.asarray(_attr(hd, "MassTable", np.zeros(6)), dtype=float).reshape(-1)
         code = ("GIZMO" if "GIZMO_version" in hd.attrs else
                 "AREPO" if isinstance(f.get("Config"), h5py.Group) and
                 "VORONOI" in f["Config"].attrs else "GADGET")
-        meta = {"code": code, "header": {k: (v.tolist() if isinstance(v, np.ndarray) else
-                                             (v.item() if hasattr(v, "item") else v))
-                                         for k, v in hd.attrs.items()},
+        meta = {"code": code, "header": _header_dict(hd),
                 "files": files, "sink_type": sink_type,
                 "h_convention": "h = SmoothingLength/2 (GADGET SmoothingLength is the "
                                 "kernel support radius)"}
-    sets = {}
-    for kind, t in (("gas", 0), ("sinks", sink_type)):
-        sets[kind] = _open_type(files, U, kind, t, mtab, meta)
+        sets = {}
+        for kind, t in (("gas", 0), ("sinks", sink_type)):
+            sets[kind] = _open_type(files, U, kind, t, mtab, meta, opened={path: f})
     return Snapshot(time, sets["gas"], sets["sinks"], units=U.describe(), meta=meta,
                     path=path, format=FORMAT_NAME)
 
 
-def _open_type(files, U, kind, t, mtab, meta):
+def _header_dict(hd):
+    """Every attribute of /Header as plain Python values (``meta["header"]``);
+    numeric ones through `hdf5_header` (the same values, at half the cost:
+    a STARFORGE header has about 60)."""
+    out = {}
+    for k in hd.attrs:
+        try:
+            v = h5h.number(hd.id, k)
+        except Exception:  # not numeric (or anything odd): as h5py reads it
+            v = hd.attrs[k]
+        out[k] = v.tolist() if isinstance(v, np.ndarray) else (
+            v.item() if hasattr(v, "item") else v)
+    return out
+
+
+def _dataset_shapes(g):
+    """Name -> shape (None for an empty dataspace) of the datasets among the
+    members of group ``g``, opening each member once."""
+    out = {}
+    for k in g:
+        oid = h5o.open(g.id, k.encode("utf-8", "surrogateescape"))
+        if isinstance(oid, h5d.DatasetID):
+            out[k] = oid.shape
+    return out
+
+
+def _open_type(files, U, kind, t, mtab, meta, opened=None):
     grp = f"PartType{t}"
     counts, present, names = [], [], None
     declared_total = 0
+    opened = opened or {}
     for p in files:
-        with h5py.File(p, "r") as f:
+        with (nullcontext(opened[p]) if p in opened else h5py.File(p, "r")) as f:
             hd = f["Header"]
             n_here = _count(hd, "NumPart_ThisFile", t)
             if p == files[0]:
@@ -253,17 +382,18 @@ def _open_type(files, U, kind, t, mtab, meta):
                         f"{p}: header counts {n_here} particles of type {t} but there is "
                         f"no /{grp} group (removed from the file); read as 0")
                 continue
-            ds_names = [k for k in g if isinstance(g[k], h5py.Dataset)]
+            shapes = _dataset_shapes(g)
+            ds_names = list(shapes)
             if "Coordinates" not in ds_names:
                 raise SnapshotError(p, f"/{grp}/Coordinates", "particle positions; missing")
-            n = g["Coordinates"].shape[0]
+            n = shapes["Coordinates"][0]
             if n != n_here:
                 raise SnapshotError(p, f"/{grp}/Coordinates", f"{n_here} rows "
                                     f"(NumPart_ThisFile[{t}]); found {n}")
             for k in ds_names:
-                if g[k].ndim == 0 or g[k].shape[0] != n:
+                if not shapes[k] or shapes[k][0] != n:
                     raise SnapshotError(p, f"/{grp}/{k}", f"{n} rows (as Coordinates); "
-                                        f"found shape {g[k].shape}")
+                                        f"found shape {shapes[k]}")
             if "Masses" not in ds_names and not (t < len(mtab) and mtab[t] > 0):
                 raise SnapshotError(p, f"/{grp}/Masses", "per-particle masses, or a "
                                     f"non-zero MassTable[{t}]; neither present")
@@ -365,4 +495,5 @@ class _Loader:
 
 
 register(Format(FORMAT_NAME, sniff, read_gadget,
-                "GADGET-2/3/4, GIZMO (STARFORGE) and AREPO HDF5 snapshot"))
+                "GADGET-2/3/4, GIZMO (STARFORGE) and AREPO HDF5 snapshot", index=index,
+                exclusive=True))

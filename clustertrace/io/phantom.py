@@ -337,4 +337,5 @@ class _Loader:
 
 
 register(Format(FORMAT_NAME, sniff, read_phantom,
-                "Phantom native binary dump (tagged Fortran, full or small)"))
+                "Phantom native binary dump (tagged Fortran, full or small)",
+                exclusive=True))

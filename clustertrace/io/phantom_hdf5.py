@@ -324,4 +324,5 @@ class _Loader:
 
 
 register(Format(FORMAT_NAME, sniff, read_phantom_hdf5,
-                "Phantom HDF5 snapshot (/header, /particles, /sinks)"))
+                "Phantom HDF5 snapshot (/header, /particles, /sinks)",
+                exclusive=True))

@@ -4,6 +4,17 @@ Each reader module registers a `Format`: a name, a ``sniff(path) -> bool``
 that looks at the file's own bytes (never its name alone), and an
 ``open(path, **kwargs) -> Snapshot``.  `open_snapshot` tries the sniffers in
 registration order unless ``format=`` names one.
+
+Two optional parts serve `open_series` on long series (docs/formats.md,
+"Opening a series"): ``index(path, **kwargs)`` returns a
+`~clustertrace.snapshot.SeriesEntry` (time, particle counts) from one cheap
+open, or None whenever it cannot (not this format, damaged, an unusual
+layout), and the caller then uses ``sniff`` and ``open``; ``exclusive`` says
+that the sniffer accepts no file that another exclusive format's sniffer
+accepts, so that a format found for one file of a folder can be confirmed
+for the next file by its own sniffer (or ``index``) without trying the
+others first.  The built-in formats are exclusive (tests/test_open_many.py
+checks it on the sample files).
 """
 from __future__ import annotations
 
@@ -28,12 +39,18 @@ _READER_MODULES = [
 
 @dataclass(frozen=True)
 class Format:
-    """A snapshot format: ``name``, ``sniff(path)`` and ``open(path, **kw)``."""
+    """A snapshot format: ``name``, ``sniff(path)`` and ``open(path, **kw)``.
+
+    ``index(path, **kw)`` (optional) returns a `~clustertrace.snapshot.SeriesEntry`
+    or None and must never raise; ``exclusive``: see the module docstring.
+    """
 
     name: str
     sniff: Callable[[str], bool]
     open: Callable[..., object]
     description: str = ""
+    index: Callable[..., object] | None = None
+    exclusive: bool = False
 
 
 _FORMATS: dict[str, Format] = {}
@@ -70,6 +87,19 @@ def detect_format(path) -> str | None:
         except OSError:
             continue
     return None
+
+
+def claims_first(name) -> bool:
+    """True when a file that format ``name``'s sniffer accepts is one that
+    `detect_format` would give to ``name``: ``name`` and every format
+    registered before it are exclusive (see the module docstring)."""
+    _load()
+    for fmt in _FORMATS.values():
+        if not fmt.exclusive:
+            return False
+        if fmt.name == name:
+            return True
+    return False
 
 
 def open_hdf5(path):

@@ -340,4 +340,5 @@ class _Loader:
 
 
 register(Format(FORMAT_NAME, sniff, read_sphng,
-                "sphNG binary dump, untagged (2007-2014) or tagged (2014-)"))
+                "sphNG binary dump, untagged (2007-2014) or tagged (2014-)",
+                exclusive=True))

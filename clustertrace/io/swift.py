@@ -251,4 +251,4 @@ class _Loader:
         return arr
 
 
-register(Format(FORMAT_NAME, sniff, read_swift, "SWIFT HDF5 snapshot"))
+register(Format(FORMAT_NAME, sniff, read_swift, "SWIFT HDF5 snapshot", exclusive=True))

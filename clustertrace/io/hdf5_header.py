@@ -1,0 +1,154 @@
+"""Cheap reads of a few HDF5 attributes, for indexing long series.
+
+`open_series` reads, of each file, only what orders the series and counts its
+particles (a `~clustertrace.snapshot.SeriesEntry`): a handful of attributes.
+Through h5py's high-level API one attribute read costs about 100-150 us
+(``obj.attrs[name]`` turns the HDF5 type into a numpy dtype and back on each
+read) and a file open about 250 us, against about 50 us and 110 us through
+the low-level calls used here (h5py 3.16, HDF5 2.0; measured in
+benchmarks/bench_open_series.py).  On 1,000 small files that is the
+difference between a few seconds and under one.
+
+Only simple cases are handled: numeric scalars and arrays, and scalar
+variable-length strings.  Anything else (a missing attribute where one is
+required, another type, an empty dataspace, a link that is not a group)
+raises `Unsupported`, and the caller falls back to the ordinary reader, which
+gives the value or the error message it always gave.  A value returned here is
+the one the high-level API would give, converted the way the readers convert
+it (``float(...)``, ``int(...)``).
+"""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import h5py
+from h5py import h5a, h5f, h5g, h5s, h5t
+
+HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
+
+
+class Unsupported(Exception):
+    """The attribute or object is absent or not of a kind read here."""
+
+
+def _b(name):
+    return name.encode("utf-8", "surrogateescape")   # as h5py encodes names
+
+
+def starts_like_hdf5(path) -> bool:
+    """True when the file starts with the HDF5 signature (what the sniffers check)."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return False
+    try:
+        return os.read(fd, 8) == HDF5_MAGIC   # unbuffered: one 8-byte read
+    except OSError:
+        return False
+    finally:
+        os.close(fd)
+
+
+def open_readonly(path):
+    """A low-level read-only FileID (close it with ``.close()``); raises on failure."""
+    return h5f.open(os.fsencode(path), h5f.ACC_RDONLY)
+
+
+def root(fid):
+    """The root group of an open file."""
+    return h5g.open(fid, b"/")
+
+
+def has_link(gid, name) -> bool:
+    """``name in group`` (as ``h5py.Group.__contains__``)."""
+    return _b(name) in gid
+
+
+def group(gid, name):
+    """Sub-group ``name``, or None when there is no such link; `Unsupported` when
+    the link is something else than a group."""
+    bname = _b(name)
+    if bname not in gid:
+        return None
+    try:
+        return h5g.open(gid, bname)
+    except Exception as exc:
+        raise Unsupported(name) from exc
+
+
+def has_attr(oid, name) -> bool:
+    """``name in obj.attrs``."""
+    return h5a.exists(oid, _b(name))
+
+
+_MISSING = object()
+
+
+def number(oid, name, default=_MISSING):
+    """A numeric attribute as a numpy array of its stored shape (``()`` for a
+    scalar): float64 for floating-point types, int64 / uint64 for integers.
+
+    ``default`` is returned when the attribute is absent; without one an
+    absent attribute raises `Unsupported`, as does any non-numeric type.
+    """
+    bname = _b(name)
+    if not h5a.exists(oid, bname):
+        if default is _MISSING:
+            raise Unsupported(name)
+        return default
+    a = h5a.open(oid, bname)
+    space = a.get_space()
+    if space.get_simple_extent_type() not in (h5s.SCALAR, h5s.SIMPLE):
+        raise Unsupported(name)
+    t = a.get_type()
+    cls = t.get_class()
+    if cls == h5t.FLOAT and t.get_size() <= 8:
+        dtype = np.float64
+    elif cls == h5t.INTEGER and t.get_size() <= 8:
+        dtype = np.int64 if t.get_sign() != h5t.SGN_NONE else np.uint64
+    else:
+        raise Unsupported(name)
+    # the buffer has the attribute's own shape: h5py's AttrID.read does not
+    # check it, so this is what keeps the read within the buffer
+    buf = np.empty(space.shape, dtype=dtype)
+    a.read(buf)
+    return buf
+
+
+def scalar(oid, name, default=_MISSING):
+    """Like `number` for an attribute that must be a scalar (0-d)."""
+    v = number(oid, name, default)
+    if v is default:
+        return v
+    if v.shape != ():
+        raise Unsupported(name)
+    return v[()]
+
+
+_STR_MTYPES = {}
+
+
+def vlen_str(oid, name):
+    """A scalar variable-length string attribute, decoded as h5py does
+    (utf-8, surrogateescape); `Unsupported` for any other type or shape."""
+    bname = _b(name)
+    if not h5a.exists(oid, bname):
+        raise Unsupported(name)
+    a = h5a.open(oid, bname)
+    t = a.get_type()
+    if t.get_class() != h5t.STRING or not t.is_variable_str():
+        raise Unsupported(name)
+    space = a.get_space()
+    if space.get_simple_extent_type() != h5s.SCALAR:
+        raise Unsupported(name)
+    cset = t.get_cset()
+    if cset not in _STR_MTYPES:
+        enc = "utf-8" if cset == h5t.CSET_UTF8 else "ascii"
+        _STR_MTYPES[cset] = (h5py.string_dtype(enc),
+                             h5t.py_create(h5py.string_dtype(enc)))
+    dtype, mtype = _STR_MTYPES[cset]
+    buf = np.empty((), dtype=dtype)
+    a.read(buf, mtype=mtype)
+    v = buf[()]
+    return v.decode("utf-8", "surrogateescape") if isinstance(v, bytes) else str(v)
