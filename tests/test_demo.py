@@ -50,7 +50,7 @@ def test_the_solver_ran_and_formed_sinks(demo):
 def test_clusters_traced_with_the_scaled_threshold(demo):
     out, stdout, s, _, _ = demo
     sc = s["finder_scaling"]
-    assert sc["thesis_phi_bg"] == -1e11 and sc["method"] in ("fig-4.1", "deepest")
+    assert sc["thesis_phi_bg"] == -1e11 and sc["method"] in ("change-point", "deepest")
     assert -1e11 < sc["phi_bg"] < 0          # shallower: lighter clusters than the thesis's
     # the same choice from the series again
     series = ct.open_series(str(out / DEMO_RUNS["quick"]["folder"]))
@@ -67,7 +67,7 @@ def test_clusters_traced_with_the_scaled_threshold(demo):
 
 def test_phi_bg_read_off_the_potential_change_scatter():
     """Distributed sinks (shallow, steady potentials) and clustered ones (deep,
-    scattered): Phi_bg is the shallow edge of the first bin that scatters."""
+    scattered): Phi_bg is the change-point between them."""
     rng = np.random.default_rng(3)
     shallow = -10 ** rng.uniform(9.0, 9.7, 200)
     deep = -10 ** rng.uniform(10.1, 11.0, 200)
@@ -75,13 +75,17 @@ def test_phi_bg_read_off_the_potential_change_scatter():
     ratio = np.exp(np.concatenate([rng.normal(0, 0.02, 200), rng.normal(0, 0.3, 200)]))
     change = pd.DataFrame({"phi_mean_cgs": phi0 * (1 + ratio) / 2, "ratio": ratio})
     got = choose_phi_bg(change, np.zeros((0, 3)), np.zeros(0))
-    assert got["method"] == "fig-4.1"
-    assert -10 ** 10.25 <= got["phi_bg"] <= -10 ** 9.5
+    assert got["method"] == "change-point" and got["warning"] is None
+    # the break lies between the two populations (10^9.7 and 10^10.1), its
+    # bootstrap range too
+    assert -10 ** 10.1 <= got["phi_bg_low"] <= got["phi_bg"] <= got["phi_bg_high"] <= -10 ** 9.7
+    assert got["thesis_phi_bg"] == -1e11
     # no data: the deepest-potential fallback, then the thesis value
     empty = change.iloc[:0]
     pos = np.array([[0.0, 0, 0], [0.5, 0, 0], [5.0, 0, 0], [5.3, 0, 0]])
     fb = choose_phi_bg(empty, pos, np.full(4, 100.0))
     assert fb["method"] == "deepest" and fb["phi_bg"] == pytest.approx(0.1 * fb["phi_deep"])
+    assert "only 0 pairs" in fb["warning"]
     assert choose_phi_bg(empty, pos[:1], [1.0])["phi_bg"] == -1e11
 
 

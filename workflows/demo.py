@@ -11,8 +11,8 @@
    history from the event logs, clusters at every snapshot, tracing, the
    chapter 4-6 tables) with the cluster finder's background threshold
    Phi_bg read off this run's Fig. 4.1 data as the thesis read its own
-   (`choose_phi_bg`; the thesis's -1e11 cm^2 s^-2 belongs to clusters of
-   1e3-1e4 Msun), every stage cached.
+   (`choose_phi_bg`, `clustertrace.calibration`; the thesis's -1e11
+   cm^2 s^-2 belongs to clusters of 1e3-1e4 Msun), every stage cached.
 3. **Figures**: every registered figure the tables support, with the HTML
    gallery (`workflows.figures_stage.draw_figures`).
 
@@ -27,6 +27,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from clustertrace.calibration import THESIS_PHI_BG
+
 from .cache import atomic_write_json
 from .config import load_config
 from .figures_stage import draw_figures
@@ -39,8 +41,6 @@ DEMO_RUNS = {
     "full": {"folder": "run", "options": {}},
     "quick": {"folder": "run-quick", "options": {"n": 6000, "mass": 1.2e4, "t_end": 1.5}},
 }
-#: The thesis finder threshold [cm^2 s^-2] (thesis 4.1.4).
-THESIS_PHI_BG = -1e11
 #: Summary file written into the output folder.
 SUMMARY = "demo.json"
 
@@ -215,42 +215,14 @@ def scaled_finder(folder, finder_cfg) -> tuple[dict, dict]:
     return {**finder_cfg, "phi_bg": info["phi_bg"]}, info
 
 
-#: Bins of -Phi per decade in the Fig. 4.1 statistic (edges at 10^(k / BINS)).
-BINS_PER_DECADE = 4
-#: Pairs a bin needs for its scatter to count.
-MIN_PAIRS = 10
-#: The scatter of the clustered (virialised) sinks: this factor above that of
-#: the shallowest bin (the distributed sinks).
-SCATTER_RISE = 2.0
-#: Fallback: Phi_bg / (deep end of the local potentials at the last snapshot);
-#: the thesis's clusters lie between the 1e11 and 1e12 cm^2 s^-2 iso-potential
-#: lines (thesis 6.11) and its threshold is the shallow end, -1e11: a decade.
-PHI_BG_FRACTION = 0.1
-#: The deep end of the local potentials: this percentile of -Phi_local.
-PHI_DEEP_PERCENTILE = 90.0
-
-
 def choose_phi_bg(change, pos, mass, *, r_pot_out=2.0, epsilon=0.05) -> dict:
-    """Phi_bg of a run whose clusters are lighter than the thesis's.
+    """Phi_bg of the demo run, read off its own Fig. 4.1 data (thesis 4.1.4).
 
-    The thesis value, -1e11 cm^2 s^-2, belongs to its clusters of 1e3-1e4
-    Msun; it was read off thesis Fig. 4.1 as the potential below which the
-    ratio of a sink's local potentials at successive snapshots scatters
-    (virialised motions in clusters) while at shallower potentials it does
-    not (distributed sinks carried by large-scale flows; thesis 4.1.4).  The
-    same reading is made here, on this run's Fig. 4.1 data: the
-    scatter of ln(ratio) (`clustertrace.potentials.potential_change_scatter`,
-    half the 16-84 % range) in bins of -Phi_mean, `BINS_PER_DECADE` per
-    decade, bins with at least `MIN_PAIRS` pairs; going deeper from the
-    shallowest such bin (the distributed level), Phi_bg is the shallow edge
-    of the first bin whose scatter exceeds `SCATTER_RISE` times that level.
-
-    If no bin rises so (too few sinks or snapshots), Phi_bg =
-    `PHI_BG_FRACTION` x the `PHI_DEEP_PERCENTILE` th percentile of the
-    local potentials (eq. 4.1) of the sinks at the last snapshot: the thesis
-    threshold is a decade above its deepest cluster potentials (its clusters
-    lie between the 1e11 and 1e12 cm^2 s^-2 iso-potential lines, thesis
-    Fig. 6.11).  Without any sink with a neighbour the thesis value is kept.
+    `clustertrace.calibration.calibrate_phi_bg`: the change-point where the
+    scatter of the potential ratio rises, with its 16-84 % bootstrap range.
+    Where the data show no break, `clustertrace.calibration.phi_bg_from_depth`
+    of the sinks at the end (a decade above their deepest local potentials)
+    with a warning; without any sink with a neighbour, the thesis value.
 
     Parameters
     ----------
@@ -266,49 +238,28 @@ def choose_phi_bg(change, pos, mass, *, r_pot_out=2.0, epsilon=0.05) -> dict:
     Returns
     -------
     dict
-        ``phi_bg`` [cm^2 s^-2], ``method`` ("fig-4.1", "deepest" or
-        "thesis"), ``rule`` (one line), ``thesis_phi_bg``, ``pairs``,
-        ``baseline`` and ``rise`` (scatters of the distributed level and of
-        the bin that set Phi_bg; None otherwise), ``phi_deep`` (fallback).
+        ``phi_bg`` [cm^2 s^-2], ``method`` ("change-point", "deepest" or
+        "thesis"), ``rule`` (one line), ``thesis_phi_bg``, ``phi_bg_low``,
+        ``phi_bg_high`` (16-84 % range, change-point only), ``warning``
+        (None or why the value is a fallback or uncertain) and the
+        calibration's numbers (``calibration``).
     """
-    from clustertrace.potentials import potential_change_scatter
-    out = {"thesis_phi_bg": THESIS_PHI_BG, "pairs": int(len(change)), "baseline": None,
-           "rise": None, "phi_deep": None}
-    x = -np.asarray(change["phi_mean_cgs"], float)
-    if len(x):
-        lo = np.floor(np.log10(x.min()) * BINS_PER_DECADE)
-        hi = np.ceil(np.log10(x.max()) * BINS_PER_DECADE) + 1
-        edges = 10.0 ** (np.arange(lo, hi + 1) / BINS_PER_DECADE)
-        sc = potential_change_scatter(change, bins=edges)
-        sc = sc[sc["n"] >= MIN_PAIRS]                    # rows: shallow first
-        if len(sc) >= 2:
-            base = float(sc["scatter"].iloc[0])
-            rising = sc.iloc[1:][sc["scatter"].iloc[1:] > SCATTER_RISE * base]
-            if len(rising):
-                row = rising.iloc[0]
-                return {**out, "phi_bg": float(row["phi_hi_cgs"]), "method": "fig-4.1",
-                        "baseline": base, "rise": float(row["scatter"]),
-                        "rule": f"thesis 4.1.4 on this run's Fig. 4.1: the potential-ratio "
-                                f"scatter rises from {base:.3g} to {row['scatter']:.3g} "
-                                f"below {row['phi_hi_cgs']:.3g} cm^2/s^2"}
-    return {**out, **_deepest_rule(pos, mass, r_pot_out, epsilon)}
-
-
-def _deepest_rule(pos, mass, r_pot_out, epsilon) -> dict:
-    from clustertrace import units as cu
-    from clustertrace.potentials import local_potential
-    pos = np.asarray(pos, float).reshape(-1, 3)
-    mass = np.asarray(mass, float).reshape(-1)
-    phi = np.asarray(cu.potential_to_cgs(local_potential(pos, mass, r_pot_out, epsilon)))
-    phi = phi[phi < 0]
-    if not len(phi):
-        return {"phi_bg": THESIS_PHI_BG, "method": "thesis",
-                "rule": "thesis value: no sink has a neighbour within r_pot_out"}
-    deep = -float(np.percentile(-phi, PHI_DEEP_PERCENTILE))
-    return {"phi_bg": PHI_BG_FRACTION * deep, "method": "deepest", "phi_deep": deep,
-            "rule": f"{PHI_BG_FRACTION:g} x the {PHI_DEEP_PERCENTILE:g}th-percentile local "
-                    f"potential {deep:.3g} cm^2/s^2 of the sinks at the end (no Fig. 4.1 "
-                    "scatter rise to read)"}
+    from clustertrace.calibration import calibrate_phi_bg, phi_bg_from_depth
+    cal = calibrate_phi_bg(change)
+    out = {"thesis_phi_bg": THESIS_PHI_BG, "calibration": cal.to_dict(),
+           "phi_bg_low": cal.phi_bg_low, "phi_bg_high": cal.phi_bg_high,
+           "warning": cal.warning}
+    if cal.phi_bg is not None:
+        return {**out, "phi_bg": cal.phi_bg, "method": "change-point",
+                "rule": "thesis 4.1.4 on this run's Fig. 4.1: " + cal.describe()}
+    value, deep = phi_bg_from_depth(pos, mass, r_pot_out=r_pot_out, epsilon=epsilon)
+    if value is None:
+        return {**out, "phi_bg": THESIS_PHI_BG, "method": "thesis",
+                "rule": f"thesis value: {cal.describe()}; no sink has a neighbour within "
+                        "r_pot_out"}
+    return {**out, "phi_bg": value, "method": "deepest", "phi_deep": deep,
+            "rule": f"0.1 x the 90th-percentile local potential {deep:.3g} cm^2/s^2 of the "
+                    f"sinks at the end, because of {cal.describe()}"}
 
 
 def run_demo(out="out", *, quick=False, config=None, progress=True, t_end=None,
@@ -388,7 +339,13 @@ def summary_lines(s) -> list:
              f"[demo] finder: phi_bg = {sc['phi_bg']:.3g} cm^2/s^2 ({sc['rule']})",
              f"[demo] clusters: {key.get('traced clusters', 0)} traced, "
              f"{key.get('clusters at the end', 0)} at the end; mergers (major / minor): "
-             f"{key.get('mergers (major / minor)', '0 / 0')}"]
+             f"{key.get('mergers (major / minor)', '0 / 0')}; gaps bridged: "
+             f"{key.get('cluster gaps bridged', 0)}; sink transfers: "
+             f"{key.get('sink transfers between clusters', 0)}"]
+    if sc.get("warning"):
+        lines.insert(3, f"[demo] warning: phi_bg: {sc['warning']}")
+    lines += [f"[demo] {name}: {text}" for name, text in key.items()
+              if name.startswith("warning")]
     if "most massive final cluster: sink mass [Msun]" in key:
         lines.append(f"[demo] most massive final cluster: "
                      f"{key['most massive final cluster: sink mass [Msun]']} Msun in "

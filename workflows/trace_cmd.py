@@ -78,6 +78,8 @@ def summary_lines(result, figs, seconds):
              f"mergers (major / minor): {k['mergers (major / minor)']}; "
              f"gaps bridged: {k.get('cluster gaps bridged', 0)}; "
              f"sink transfers: {k.get('sink transfers between clusters', 0)}"]
+    lines += [f"[trace] {name}: {text}" for name, text in k.items()
+              if name.startswith("warning")]
     if "most massive final cluster: sink mass [Msun]" in k:
         lines.append(f"[trace] most massive final cluster: "
                      f"{k['most massive final cluster: sink mass [Msun]']} Msun in "
