@@ -37,9 +37,9 @@ ENV_VARIANTS = {
     "openblas Haswell": {"OPENBLAS_CORETYPE": "Haswell"},
     "openblas Zen": {"OPENBLAS_CORETYPE": "Zen"},
     "openblas Sandybridge": {"OPENBLAS_CORETYPE": "Sandybridge"},
-    "numpy no AVX-512": {"NPY_DISABLE_CPU_FEATURES":
-                         "AVX512F AVX512CD AVX512_KNL AVX512_KNM AVX512_SKX AVX512_CLX "
-                         "AVX512_CNL AVX512_ICL AVX512_SPR"},
+    # numpy >= 2.4 groups its AVX-512 kernels under the X86_V4 target (the
+    # older feature names alone change nothing there)
+    "numpy no AVX-512": {"NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL AVX512_SPR"},
 }
 
 

@@ -13,7 +13,8 @@ bounds that hold over realisations, not one realisation's numbers.  The
 bounds come from ``python tests/scenario_spread.py`` over 15 realisations
 (the scenario as built; initial conditions perturbed by 1e-15, 1e-12 and
 1e-9 with three seeds each; einsum instead of BLAS; OpenBLAS Haswell, Zen and
-Sandybridge kernels; numpy without AVX-512), measured on 2026-12-21 with
+Sandybridge kernels; numpy without its AVX-512 (X86_V4) kernels), measured on
+2026-12-21 with
 the tracer's default gap bridging (gap = 2):
 
 =======================  ===========  =====================
@@ -23,7 +24,7 @@ candidates               1 (L)        exactly 1, L's sinks
 fraction of L's sinks    0.984-1      >= 0.95
 t_min                    1.7-2.0      1.6-2.1 Myr
 collapse factor          2.82-3.11    2.5-3.5
-expansion factor         7.2-13.8     5-20
+expansion factor         7.2-14.6     5-20
 t_tidal (q_tid)          3.15-3.25    3.0-3.4 Myr
 t_tidal (force ratio)    1.45-2.85    1.2-3.2 Myr
 comparisons              A and B      A and B

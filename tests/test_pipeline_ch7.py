@@ -25,12 +25,14 @@ from clustertrace.io.ctformat import write_snapshot
 from clustertrace.tracing import trace
 from figures.style import read_provenance
 from workflows.cli import main
-from workflows.pipeline import PipelineResult
+from workflows.pipeline import Pipeline, PipelineResult
 
 import association_scenario as sc
 
 
-def _pipeline_run(tmp_path_factory, perturb):
+def _pipeline_run(tmp_path_factory, perturb, *, command=True):
+    """The scenario through `clustertrace trace` (tables and figures), or,
+    with ``command=False``, through `Pipeline.run` (the tables only)."""
     root = tmp_path_factory.mktemp("ch7")
     al, snaps = sc.run(4.5, perturb=perturb)
     folder = root / "series"
@@ -38,6 +40,9 @@ def _pipeline_run(tmp_path_factory, perturb):
     for k, snap in enumerate(snaps):
         write_snapshot(str(folder / f"snap_{k:05d}.h5"), snap)
     out = root / "out"
+    if not command:
+        return dict(sinks=al, snaps=snaps, out=out, text=None,
+                    result=Pipeline(folder, out, progress=False).run())
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
         assert main(["trace", str(folder), "--out", str(out), "--quiet"]) == 0
@@ -53,8 +58,9 @@ def run(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def run_perturbed(tmp_path_factory):
-    """The second realisation of the verdict guard."""
-    return _pipeline_run(tmp_path_factory, sc.REALISATIONS[1])
+    """The second realisation of the verdict guard (its tables: the figures
+    are checked on the first)."""
+    return _pipeline_run(tmp_path_factory, sc.REALISATIONS[1], command=False)
 
 
 @pytest.mark.parametrize("which", ["run", "run_perturbed"])
@@ -78,7 +84,8 @@ def test_stage_flags_the_torn_subcluster(which, request):
         cid = np.unique(lab.loc[lab["cluster"] == c, "sink_id"])
         t = np.bincount(tags[cid]).argmax()
         assert t in (1, 2)
-    assert "associations flagged: 1" in run["text"]
+    if run["text"] is not None:
+        assert "associations flagged: 1" in run["text"]
 
 
 def test_stage_equals_the_library(run):

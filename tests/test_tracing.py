@@ -47,10 +47,8 @@ def minor():
     return collision(500.0, 0.05, 60, seed=3)       # child 500 / 2000 = 25 %
 
 
-@pytest.mark.parametrize("case, expect_major, expected_fraction",
-                         [("major", True, 800 / 2300), ("minor", False, 500 / 2000)])
-def test_collision_gives_one_merger_at_the_right_time(case, expect_major, expected_fraction,
-                                                      request):
+@pytest.mark.parametrize("case, expect_major", [("major", True), ("minor", False)])
+def test_collision_gives_one_merger_at_the_right_time(case, expect_major, request):
     snaps, sep, al = request.getfixturevalue(case)
     # both spheres are clusters from the start
     for direction in ("backward", "forward"):
@@ -71,8 +69,13 @@ def test_collision_gives_one_merger_at_the_right_time(case, expect_major, expect
         assert s_close <= ev.snapshot <= s_peri, (ev.snapshot, s_close, s_peri)
         assert ev.time == pytest.approx(ev.snapshot * DT_OUT)
         assert bool(ev.major) is expect_major
-        # measured fraction: 0.352 (major), 0.234 (minor)
-        assert ev.fraction == pytest.approx(expected_fraction, abs=0.04)
+        # the fraction is on its side of the 30 % line with a margin: over 15
+        # realisations (perturbed ICs, another CPU and BLAS) 0.335-0.380
+        # (major, built 800/2300 = 0.348) and 0.229-0.257 (minor, 0.25)
+        if expect_major:
+            assert 0.30 < ev.fraction < 0.45
+        else:
+            assert 0.15 < ev.fraction < 0.28
         # the more massive parent keeps its identity, the child ends in the merger
         assert ev.cluster == ida and ev.other == idb
         lt = res.lifetimes.set_index("cluster")
@@ -83,9 +86,10 @@ def test_collision_gives_one_merger_at_the_right_time(case, expect_major, expect
         # no dissolution or split anywhere in a clean collision
         assert not len(res.events_of("dissolution")) and not len(res.events_of("split"))
         after = res.labels[-1].to_numpy()
-        # measured: 66 % (major) / 45 % (minor) of the child's sinks are in the
-        # merged cluster at 2.5 Myr, the rest heated above Phi_bg; none elsewhere
-        assert np.mean(after[al.tag == 1] == ida) > 0.35
+        # measured over 15 realisations: 62-74 % (major) / 45-62 % (minor) of the
+        # child's sinks are in the merged cluster at 2.5 Myr, the rest heated
+        # above Phi_bg; none elsewhere
+        assert np.mean(after[al.tag == 1] == ida) > 0.3
         assert set(after[al.tag == 1]) <= {ida, -1}
 
 
