@@ -7,6 +7,10 @@ VPY    := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 CSRC   := $(shell find refsolver/csrc -name '*.c' -o -name '*.h')
 PYTEST_ARGS ?=
+# the default suite on two pytest-xdist workers (one file per worker at a
+# time, so each file's module fixtures run once; tests/conftest.py gives each
+# worker one OpenMP thread): measured in docs/testing.md
+XDIST := -n 2 --dist loadfile
 
 .PHONY: demo demo-quick test test-slow bench install clean
 
@@ -17,7 +21,7 @@ demo-quick: $(STAMP)
 	$(VENV)/bin/clustertrace demo --out out --quick
 
 test: $(STAMP)
-	$(VPY) -m pytest $(PYTEST_ARGS)
+	$(VPY) -m pytest $(XDIST) $(PYTEST_ARGS)
 
 # the larger runs, kept out of `make test`
 test-slow: $(STAMP)

@@ -305,7 +305,8 @@ def test_sedov_energies_from_physics_agree(simulate):
 def test_restart_real_hydro_is_bitwise(simulate, tmp_path):
     """The Sedov run (individual bins, limiter wake-ups, periodic ghosts)
     restarted from snapshot 9 ends bitwise equal to the uninterrupted run,
-    here with the restart on one OpenMP thread: every parallel loop is over
+    here with the restart on another OpenMP thread count (1 after a run on
+    2, 2 after a run on 1): every parallel loop is over
     independent targets with a fixed summation order per target, so the
     thread count does not change a bit."""
     r = simulate("sedov", SEDOV_N)
@@ -314,15 +315,16 @@ def test_restart_real_hydro_is_bitwise(simulate, tmp_path):
     src = tmp_path / os.path.basename(paths[k])
     shutil.copy(paths[k], src)
     threads = refsolver.max_threads()
+    other = 1 if threads > 1 else 2            # another thread count than the run's
     w0 = time.perf_counter()
     try:
-        refsolver.set_threads(1)
+        refsolver.set_threads(other)
         res = run(None, None, tmp_path, restart=src, progress=False)
     finally:
         refsolver.set_threads(threads)
     full, _ = load_state(paths[-1])
     again, _ = load_state(res.paths[-1])
-    print(f"restart from {os.path.basename(paths[k])} (threads {threads} -> 1): "
+    print(f"restart from {os.path.basename(paths[k])} (threads {threads} -> {other}): "
           f"{time.perf_counter() - w0:.1f} s; comparing {len(full.integrator)} memory entries")
     assert again.t == full.t and again.step == full.step
     for name in ("pos", "vel", "u", "h", "rho", "mass", "id"):
