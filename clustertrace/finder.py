@@ -26,20 +26,26 @@ step of it is O(N).  Cluster centres are kept in a hash grid of cell
 R_pot_out (the clusters whose centre is within R_pot_out of the sink are found
 in O(1)); each cluster caches the sinks within R_pot_out + delta of the centre
 it had when the cache was made (one KD-tree ball query), which stays exact
-while the centre has moved less than delta; clusters further than R_pot_out
-all have the flat enclosed potential, kept per cluster and scanned as one
-vectorised array only when the near clusters all fail.
+while the centre has moved less than delta; the ratio test against a cluster
+is decided from bounds on eq. 4.2 in O(log n) (sorted cache radii, prefix
+sums), the O(n) sum over the cache only when they do not decide
+(`_Clusters.passes`); clusters further than R_pot_out all have the flat
+enclosed potential, kept per cluster and scanned as one vectorised array only
+when the near clusters all fail.  The local potentials (eq. 4.1) and the
+boundness energies are summed pair by pair in blocks of bounded size
+(`clustertrace.potentials.local_potential_sorted`, `_pair_energy`).
 """
 from __future__ import annotations
 
 import math
+from bisect import bisect_left, bisect_right
 from dataclasses import dataclass, field, fields, asdict
 
 import numpy as np
 import pandas as pd
 import astropy.units as u
 from scipy.spatial import cKDTree
-from scipy.spatial.distance import pdist
+from scipy.spatial.distance import cdist
 
 from . import units as cu
 from .potentials import BEYOND_FORMS, ENCLOSED_FORMS, local_potential_sorted, spatial_order
@@ -226,25 +232,61 @@ def check_sinks(positions, masses, velocities=None):
 # --------------------------------------------------------------------------
 # the cuts shared by every method
 # --------------------------------------------------------------------------
-def _pair_energy(pos, mass, epsilon):
-    """-G sum_{i<j} m_i m_j / sqrt(r_ij^2 + eps^2), by blocks for large n."""
+# Pair distances held at once by `_pair_energy` (one block, 8 bytes each).
+_ENERGY_BLOCK = 1 << 17
+_ENERGY_ROWS = 128
+
+
+def _pair_energy(pos, mass, epsilon, *, block=None, stats=None):
+    """W = -G sum_{i<j} m_i m_j / sqrt(r_ij^2 + eps^2) [Msun (pc/Myr)^2].
+
+    Every pair once, in blocks of at most ``block`` pairs (default
+    ``_ENERGY_BLOCK``): rows [q0, q1) against the columns [q0, n), by
+    `scipy.spatial.distance.cdist` and a BLAS matrix-vector product; the
+    rows' own h x h square is counted in both orders and halved.  Memory
+    O(n + block), whatever n (the former version built all n^2 / 2 pair
+    indices for n <= 4000 and an n-column block of (i, j, 3) differences
+    above, and evaluated every pair twice).  ``stats``, if given, gets
+    ``max_block_pairs``.
+    """
     n = len(mass)
     if n < 2:
         return 0.0
-    if n <= 4000:
-        r2 = pdist(pos, "sqeuclidean")
-        iu, ju = np.triu_indices(n, 1)
-        return -cu.G * float(np.sum(mass[iu] * mass[ju] / np.sqrt(r2 + epsilon ** 2)))
+    pos = np.ascontiguousarray(pos, dtype=float)
+    mass = np.ascontiguousarray(mass, dtype=float)
+    blk = _ENERGY_BLOCK if block is None else max(1, int(block))
+    eps2 = float(epsilon) ** 2
+    buf = np.empty(min(blk, n * n))
     total = 0.0
-    block = max(1, 4_000_000 // n)
-    for s in range(0, n, block):
-        d = pos[s:s + block, None, :] - pos[None, :, :]
-        r2 = np.einsum("ijk,ijk->ij", d, d)
-        w = mass[s:s + block, None] * mass[None, :] / np.sqrt(r2 + epsilon ** 2)
-        rows = np.arange(s, min(s + block, n))
-        w[rows - s, rows] = 0.0
-        total += float(w.sum())
-    return -0.5 * cu.G * total
+    largest = 0
+    h = min(max(1, blk // n), _ENERGY_ROWS)
+    with np.errstate(divide="ignore"):          # eps = 0 and coincident sinks: inf, as before
+        for q0 in range(0, n, h):
+            q1 = min(q0 + h, n)
+            hh = q1 - q0
+            rows, rm = pos[q0:q1], mass[q0:q1]
+            cw = max(1, blk // hh)
+            for c0 in range(q0, n, cw):
+                c1 = min(c0 + cw, n)
+                w = c1 - c0
+                d = buf[:hh * w].reshape(hh, w)
+                cdist(rows, pos[c0:c1], "sqeuclidean", out=d)
+                d += eps2
+                np.sqrt(d, out=d)
+                np.divide(1.0, d, out=d)
+                if c0 < q1:                       # the rows' own square: halve, no diagonal
+                    k = min(q1, c1) - c0          # its columns in this piece
+                    r_lo = c0 - q0                # row r is column q0 + r
+                    d.reshape(-1)[r_lo * w:(r_lo + k) * (w + 1):w + 1] = 0.0
+                    colsum = rm @ d
+                    total += 0.5 * float(colsum[:k] @ mass[c0:c0 + k])
+                    total += float(colsum[k:] @ mass[c0 + k:c1])
+                else:
+                    total += float((rm @ d) @ mass[c0:c1])
+                largest = max(largest, hh * w)
+    if stats is not None:
+        stats["max_block_pairs"] = largest
+    return -cu.G * total
 
 
 def is_bound(pos, vel, mass, epsilon=0.05):
@@ -418,6 +460,8 @@ class _Clusters:
         self.cell = []
         self.grid: dict[tuple, list] = {}
         self.cache = []       # (x0, y0, z0, P, M) per cluster
+        self.bounds = []      # per cluster: None or the sorted radii of `_build_bounds`
+        self.n_exact = 0      # ratio tests the bounds left to the full sum
         self.dirty = set()
 
     def _key(self, x, y, z):
@@ -431,6 +475,7 @@ class _Clusters:
         idx = np.asarray(idx, dtype=np.intp)
         P, M = self.pos[idx], self.mass[idx]
         self.cache[c] = (cx, cy, cz, P, M)
+        self.bounds[c] = None
         if self.spherical:
             lb = np.add.reduce(M) / (self.r_out + self.eps)
         else:
@@ -458,6 +503,7 @@ class _Clusters:
         self.cell.append(key)
         self.grid.setdefault(key, []).append(c)
         self.cache.append(None)
+        self.bounds.append(None)
         self._build_cache(c)
         self.dirty.add(c)
         return c
@@ -545,6 +591,95 @@ class _Clusters:
         s -= self.ms[i] / (rk + eps)      # leave the candidate out
         return -cu.G * float(s)
 
+    def _build_bounds(self, c):
+        """Radii of the cached sinks from the current centre, sorted, with the
+        prefix sums of m and of m / (r + eps) (Python lists, for bisect)."""
+        cx, cy, cz = self.comx[c], self.comy[c], self.comz[c]
+        r0, m = self._radii(c)
+        o = np.argsort(r0, kind="stable")
+        r0, m = r0[o], m[o]
+        cum_m = np.concatenate([[0.0], np.cumsum(m)])
+        with np.errstate(divide="ignore", invalid="ignore"):   # eps = 0: inf, then no decision
+            cum_w = np.concatenate([[0.0], np.cumsum(m / (r0 + self.eps))])
+        b = (cx, cy, cz, r0.tolist(), cum_m.tolist(), cum_w.tolist())
+        self.bounds[c] = b
+        return b
+
+    def _decide(self, b, c, i, rk, p, ratio):
+        """The ratio test from bounds on eq. 4.2, or None when they do not decide.
+
+        With the radii r0_j of the cached sinks from the bounds' centre b and
+        s = |com - b|, every radius from the current centre is within
+        [r0_j - s, r0_j + s] (triangle inequality), and m_j / (max(r_j, R_k) +
+        eps) [r_j < R_out] (the spherical eq. 4.2) decreases with r_j, so
+
+          upper: M(r0 < R_k + s) / (R_k + eps)
+                 + (R_k + s + eps) / (R_k + eps) W(R_k + s <= r0 < R_out + s),
+          lower: M(r0 <= R_k - s) / (R_k + eps)
+                 + (b + eps) / (b + s + eps) W(R_k - s < r0 < R_out - s),
+
+        b = max(R_k - s, 0), M and W the prefix sums of m and m / (r0 + eps).
+        Rounding: s is enlarged by 1e-9 of itself, of R_out and 1e-12 of the
+        coordinates (the radii are differences of coordinates), and the
+        decision needs a margin of 1e-9 of M / (R_k + eps) (>= the upper
+        bound), of the threshold and of the whole W (the prefix sums of n
+        terms are exact to n u of it, u = 1.1e-16), so a decided test has the
+        result of the exact sum in floating point.  The lower bound comes
+        first (most candidates pass).
+        """
+        bx, by, bz, r0, cum_m, cum_w = b
+        dx, dy, dz = self.comx[c] - bx, self.comy[c] - by, self.comz[c] - bz
+        eps, r_out = self.eps, self.r_out
+        s = math.sqrt(dx * dx + dy * dy + dz * dz)
+        s = s * (1.0 + 1e-9) + 1e-9 * r_out + 1e-12 * (abs(bx) + abs(by) + abs(bz))
+        den = rk + eps
+        if not den > 0.0:
+            return None
+        own = self.ms[i] / den                 # the candidate is left out
+        need = -p / (ratio * cu.G) + own       # passes iff the cache sum >= need (p < 0)
+        # one margin for both sides: the upper bound is <= M / (R_k + eps)
+        margin = 1e-9 * (cum_m[-1] / den + need + cum_w[-1])
+        lo_r = rk - s
+        k3 = bisect_right(r0, lo_r) if lo_r >= 0.0 else 0
+        k4 = bisect_left(r0, r_out - s, k3)
+        lower = cum_m[k3] / den
+        if k4 > k3:
+            b0 = lo_r if lo_r > 0.0 else 0.0
+            lower += (b0 + eps) / (b0 + s + eps) * (cum_w[k4] - cum_w[k3])
+        if lower - margin >= need:
+            return True
+        k1 = bisect_left(r0, rk + s, k3)
+        k2 = bisect_left(r0, r_out + s, k1)
+        upper = cum_m[k1] / den
+        if k2 > k1:
+            upper += (rk + s + eps) / den * (cum_w[k2] - cum_w[k1])
+        if upper + margin < need:
+            return False
+        return None
+
+    def passes(self, c, i, rk, p, ratio):
+        """Whether sink i (local potential p, at rk < R_out from the centre of
+        c) passes the ratio test against c: p >= ratio * Phi_enc (step 5).
+
+        Exactly the test on `enclosed`.  In the spherical reading the test is
+        first decided from bounds in O(log n) (`_decide`, from sorted radii
+        made once per cache); only when they do not decide is eq. 4.2 summed
+        over the cache (O(n)).  Measured (walk CPU time, identical labels):
+        1e5 sinks in 10 Plummer spheres of 10,000: no full sum in 97,771
+        tests, 35.3 s -> 1.4 s; in 100 spheres of 1,000: 36 full sums in
+        97,167, 6.6 s -> 1.7 s; `clumpy_population(1e5)` (caches of ~70
+        sinks): none in 55,433, 2.9 s -> 1.3 s.
+        """
+        if self.spherical:
+            b = self.bounds[c]
+            if b is None:
+                b = self._build_bounds(c)
+            ok = self._decide(b, c, i, rk, p, ratio)
+            if ok is not None:
+                return ok
+            self.n_exact += 1
+        return p >= ratio * self.enclosed(c, i, rk)
+
     def refresh_flat(self, which):
         for c in which:
             if c in self.dirty:
@@ -584,8 +719,7 @@ def _potential_walk(pos, mass, phi, prm: FinderParameters, tree, tiebreak=None):
             continue
         target = -1
         for d2, c in cl.near(xs[i], ys[i], zs[i]):
-            pe = cl.enclosed(c, i, math.sqrt(d2))
-            if p >= ratio * pe:           # p / pe <= ratio (both negative)
+            if cl.passes(c, i, math.sqrt(d2), p, ratio):   # p / pe <= ratio (both negative)
                 target = c
                 break
         if target < 0 and flat:

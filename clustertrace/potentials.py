@@ -41,6 +41,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 from scipy.spatial import cKDTree
+from scipy.spatial.distance import cdist
 
 from . import units as cu
 
@@ -51,10 +52,26 @@ __all__ = ["local_potential", "local_potential_sorted", "spatial_order", "local_
 ENCLOSED_FORMS = ("spherical", "literal")
 BEYOND_FORMS = ("flat", "none")
 
-_PAIR_CHUNK = 4_000_000
+#: Default bound on the sink pairs held in memory at once by the local
+#: potential (the distances of one dense block, or the pairs of one sparse
+#: chunk): 4,194,304 pairs, 32 MiB per float64 array of them.
+MAX_PAIRS = 1 << 22
+# Pairs per dense block when max_pairs allows (speed only: a block (1 MiB)
+# and its mask stay in the 2 MiB L2 cache of the benchmark machine; 2^16 to
+# 2^20 measured 4.9-6.6 ns per pair, 2^17 the fastest).
+_BLOCK = 1 << 17
+# A cell is dense when (its sinks) x (sinks in the 5 x 5 x 5 cells around it)
+# reaches this (only speed depends on it): a dense cell costs one Python
+# iteration of ~15 numpy calls (~40 us) plus ~5 ns per pair evaluated, a
+# sparse sink ~65-150 ns per pair (the tree query and the sums over the pair
+# list).
+_DENSE_MIN = 2048
+# Rows per dense block at most: the h x h square of a block's own rows is
+# evaluated in both orders, so h << the columns keeps that waste small.
+_ROWS = 128
 
 
-def local_potential(pos, mass, r_pot_out=2.0, epsilon=0.05):
+def local_potential(pos, mass, r_pot_out=2.0, epsilon=0.05, *, max_pairs=None):
     """Local potential of every sink from its neighbours (thesis eq. 4.1).
 
     Parameters
@@ -67,6 +84,9 @@ def local_potential(pos, mass, r_pot_out=2.0, epsilon=0.05):
         Outer radius [pc]: only sinks closer than this contribute.
     epsilon : float
         Smoothing length added to every distance [pc].
+    max_pairs : int, optional
+        Largest number of sink pairs held in memory at once (default
+        `MAX_PAIRS`); see `local_potential_sorted`.
 
     Returns
     -------
@@ -76,19 +96,11 @@ def local_potential(pos, mass, r_pot_out=2.0, epsilon=0.05):
 
     Notes
     -----
-    The sinks are first put in the order of the leaves of a KD-tree (so that
-    neighbours are close in memory); the pairs within ``r_pot_out`` come from
-    `scipy.spatial.cKDTree.query_pairs` (C++); distances and sums are
-    vectorised over the pairs in chunks.  Cost O(N log N + P) for P pairs.
+    Exact pair sums (each pair's own distance) over cells of side
+    ``r_pot_out / 2``, in memory O(N + max_pairs) and time O(N log N + P)
+    for P pairs within ``r_pot_out``; see `local_potential_sorted`.
     """
-    pos = np.asarray(pos, float)
-    mass = np.asarray(mass, float)
-    if len(pos) < 2:
-        return np.zeros(len(pos))
-    perm = spatial_order(pos)
-    phi = np.empty(len(pos))
-    phi[perm] = local_potential_sorted(pos[perm], mass[perm], r_pot_out, epsilon)
-    return phi
+    return local_potential_sorted(pos, mass, r_pot_out, epsilon, max_pairs=max_pairs)
 
 
 def spatial_order(pos, tree=None):
@@ -97,33 +109,398 @@ def spatial_order(pos, tree=None):
     return np.asarray(tree.indices, dtype=np.intp)
 
 
-def local_potential_sorted(pos, mass, r_pot_out=2.0, epsilon=0.05, *, tree=None):
-    """`local_potential` for points already in `spatial_order` (any order works,
-    only more slowly); ``tree`` may be a `cKDTree` of ``pos`` already built."""
-    pos = np.asarray(pos, float)
-    mass = np.asarray(mass, float)
+def local_potential_sorted(pos, mass, r_pot_out=2.0, epsilon=0.05, *, tree=None,
+                           max_pairs=None, dense_min=None, stats=None):
+    """Eq. 4.1 by cells, in bounded memory (the work of `local_potential`).
+
+    Parameters
+    ----------
+    pos : ndarray, shape (N, 3)
+        Sink positions [pc], in any order (the finder passes them in
+        `spatial_order`; the result depends on the order only by rounding).
+    mass : ndarray, shape (N,)
+        Sink masses [Msun].
+    r_pot_out : float
+        Outer radius [pc].
+    epsilon : float
+        Smoothing length [pc].
+    tree : cKDTree, optional
+        Not needed (the cells are made here); accepted so that callers that
+        built one may pass it.
+    max_pairs : int, optional
+        Largest number of sink pairs held in memory at once: the distances of
+        one dense block, or the bound on the pairs of one sparse chunk
+        (default `MAX_PAIRS`).  Beyond O(N) arrays, the peak memory is a few
+        arrays of this many elements.
+    dense_min : int, optional
+        A cell is dense when (its sinks) x (sinks in the 5 x 5 x 5 cells
+        around it) reaches this (default 2048, capped at ``max_pairs``).
+        Only the speed depends on it.
+    stats : dict, optional
+        If given, filled with ``max_block_pairs`` (largest dense block),
+        ``max_chunk_pairs`` (largest bound on the pairs of a sparse chunk;
+        the pairs it held are fewer), ``max_pairs`` (the limit used),
+        ``n_dense_cells``, ``n_sparse_sinks`` and ``dense_pairs_evaluated``.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        Phi_i [(pc/Myr)^2], <= 0; exactly 0 for a sink with no neighbour
+        within ``r_pot_out``.
+
+    Notes
+    -----
+    The sinks are binned in cubic cells of side ``r_pot_out / 2``, so every
+    pair closer than ``r_pot_out`` lies in cells at most 2 apart along each
+    axis (the 5 x 5 x 5 cells around a cell).  Cells are *dense* or *sparse*
+    (``dense_min``).
+
+    * Dense cells: for each, its sinks (rows) against the sinks of its own
+      cell, of the dense cells in the half of its neighbourhood with larger
+      cell keys, and of all sparse cells in its neighbourhood (columns), in
+      blocks of at most ``max_pairs``: distances by
+      `scipy.spatial.distance.cdist` (the difference of the coordinates, as
+      in a pair list), ``1 / (R + eps)`` zeroed at ``R >= r_pot_out`` and on
+      the diagonal, then row sums (Phi of the rows) and column sums (Phi of
+      the partners) as BLAS matrix-vector products.  Every pair is
+      evaluated once.
+    * Sparse cells: pair lists, by chunks of consecutive sparse cells whose
+      sinks have at most ``max_pairs`` sinks around them in all (a bound on
+      their pairs known before any query): `cKDTree.query_pairs` inside the
+      chunk and `cKDTree.sparse_distance_matrix` against the sparse sinks of
+      the cells after it within reach.
+
+    Why: `cKDTree.query_pairs` for all pairs at once needs 16 bytes per pair
+    (1e6 sinks in 100 clusters of 6,000: 1.8e9 pairs, 29 GB, MemoryError on
+    23 GB), and the query and the numpy sums over the list cost ~65 ns per
+    pair (1e5 sinks in 100 Plummer spheres, 4.8e7 pairs: 3.1 s CPU); a dense
+    block costs ~5-6 ns per pair evaluated (0.42 s for the same sinks; see
+    ``docs/benchmarks.md``), sqrt and the division being a third of it.  The
+    sums are exact pair sums (each pair's own distance, no expansion); they
+    differ from a pair-list sum only in the order of the additions (a few
+    1e-15 relative).
+    """
+    pos = np.ascontiguousarray(pos, dtype=float)
+    mass = np.ascontiguousarray(mass, dtype=float)
     n = len(pos)
-    phi = np.zeros(n)
-    if n < 2:
-        return phi
-    tree = cKDTree(pos) if tree is None else tree
-    pairs = tree.query_pairs(r_pot_out, output_type="ndarray")
-    coords = [np.ascontiguousarray(pos[:, a]) for a in range(3)]
-    for s in range(0, len(pairs), _PAIR_CHUNK):
-        i = pairs[s:s + _PAIR_CHUNK, 0]
-        j = pairs[s:s + _PAIR_CHUNK, 1]
-        r2 = np.zeros(len(i))
-        for x in coords:
-            d = x[i] - x[j]
-            r2 += d * d
-        r = np.sqrt(r2)
-        keep = r < r_pot_out          # query_pairs includes r == r_pot_out
-        if not keep.all():
+    if len(mass) != n:
+        raise ValueError(f"mass: expected {n} values, got {len(mass)}")
+    max_pairs = MAX_PAIRS if max_pairs is None else int(max_pairs)
+    if max_pairs < 1:
+        raise ValueError(f"max_pairs: expected a positive integer, got {max_pairs}")
+    dense_min = min(_DENSE_MIN if dense_min is None else int(dense_min), max_pairs)
+    st = {"max_block_pairs": 0, "max_chunk_pairs": 0, "max_pairs": max_pairs,
+          "n_dense_cells": 0, "n_sparse_sinks": 0, "dense_pairs_evaluated": 0}
+    acc = np.zeros(n)                      # sum_j m_j / (R_ij + eps)
+    if n >= 2:
+        r_out = float(r_pot_out)
+        eps = float(epsilon)
+        grid = _cell_keys(pos, r_out)
+        with np.errstate(divide="ignore"):   # eps = 0 and coincident sinks: inf, as before
+            if grid is None:
+                # Positions spread over more than ~1e6 cells per axis: no int64
+                # cell keys; every sink is "sparse", chunked by its exact
+                # neighbour count (a chunk is one sink at least).
+                cnt = cKDTree(pos).query_ball_point(pos, r_out, return_length=True)
+                _onesided_sums(pos, mass, np.asarray(cnt, np.int64), r_out, eps,
+                               max_pairs, acc, st)
+            else:
+                _cell_sums(pos, mass, grid, r_out, eps, max_pairs, dense_min, acc, st)
+    if stats is not None:
+        stats.update(st)
+    return cu.G * (0.0 - acc)              # 0.0 - 0.0 = +0.0 for isolated sinks
+
+
+def _cell_keys(pos, r_out):
+    """Cell keys (int64) of cubic cells of side r_out / 2, with a 2-cell margin.
+
+    Returns ``(key, dims)``, or None when the grid would overflow int64.  The
+    side is enlarged by 1e-9 so that rounding in the binning cannot put two
+    sinks closer than ``r_out`` more than 2 cells apart along an axis.
+    """
+    side = 0.5 * r_out * (1.0 + 1e-9)
+    lo = pos.min(axis=0)
+    span = (pos.max(axis=0) - lo) / side
+    if not np.all(np.isfinite(span)) or np.prod(span + 6.0) > 2.0 ** 62:
+        return None
+    ijk = ((pos - lo) / side).astype(np.int64) + 2     # floor: the values are >= 0
+    dims = ijk.max(axis=0) + 3
+    key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    return key, (int(dims[0]), int(dims[1]), int(dims[2]))
+
+
+def _prefix(cell_keys, cell_counts, n_grid):
+    """A function q -> number of sinks (of these cells) with cell key < q.
+
+    A dense table over the grid when it is small (one gather per query), else
+    a binary search in the sorted keys.
+    """
+    if n_grid is not None:
+        c = np.zeros(n_grid + 1, np.int64)
+        c[cell_keys + 1] = cell_counts
+        np.cumsum(c, out=c)
+        return c.__getitem__
+    starts = np.concatenate([[0], np.cumsum(cell_counts)])
+    return lambda q: starts[np.searchsorted(cell_keys, q, "left")]
+
+
+def _concat_ranges(starts, ends):
+    """Indices of the ranges [starts, ends) concatenated (row-major order)."""
+    lens = np.maximum(ends - starts, 0).ravel()
+    starts = starts.ravel()
+    total = int(lens.sum())
+    if total == 0:
+        return np.zeros(0, np.intp)
+    before = np.cumsum(lens) - lens
+    return np.repeat(starts - before, lens) + np.arange(total)
+
+
+def _cell_sums(pos, mass, grid, r_out, eps, max_pairs, dense_min, acc, st):
+    """Add sum_j m_j / (R_ij + eps) over the pairs closer than r_out to ``acc``."""
+    key, dims = grid
+    n = len(pos)
+    order = np.argsort(key, kind="stable")
+    ukeys, first, counts = np.unique(key[order], return_index=True, return_counts=True)
+    del first
+    n_grid = dims[0] * dims[1] * dims[2]
+    n_grid = n_grid if n_grid <= max(4 * n, 1 << 21) else None
+    ystep, xstep = dims[2], dims[1] * dims[2]
+    # the 25 columns (x, y offsets) of the 5 x 5 x 5 cells around a cell; each
+    # is the key range [k + off - 2, k + off + 2]
+    offs = [dx * xstep + dy * ystep for dx in range(-2, 3) for dy in range(-2, 3)]
+    fwd = [off for off in offs if off > 0]       # the 12 columns after a cell's own
+    before_all = _prefix(ukeys, counts, n_grid)
+    nnb = np.zeros(len(ukeys), np.int64)
+    for off in offs:
+        nnb += before_all(ukeys + (off + 3)) - before_all(ukeys + (off - 2))
+    del before_all
+    dense = counts * nnb >= dense_min
+    pdense = np.repeat(dense, counts)
+    didx, sidx = order[pdense], order[~pdense]          # cell-sorted, dense first
+    del order, pdense
+    nd = len(didx)
+    st["n_dense_cells"] = int(dense.sum())
+    st["n_sparse_sinks"] = len(sidx)
+    allidx = np.concatenate([didx, sidx])
+    apos, am = pos[allidx], mass[allidx]
+    aacc = np.zeros(n)
+    dk, dc = ukeys[dense], counts[dense]
+    sk, sc = ukeys[~dense], counts[~dense]
+    snb = nnb[~dense]
+    del ukeys, counts, nnb, dense
+    before_d = _prefix(dk, dc, n_grid) if nd else None
+    before_s = _prefix(sk, sc, n_grid) if len(sidx) else None
+    if len(sidx):
+        _sparse_cell_sums(apos[nd:], am[nd:], sk, sc, snb, before_s, fwd, r_out, eps,
+                          max_pairs, aacc[nd:], st)
+    if nd:
+        # columns of a dense cell: its own sinks and those of z + 1, z + 2
+        # (one range), the dense sinks of the 12 forward columns, and the
+        # sparse sinks of all 25 columns
+        lo = [before_d(dk)]
+        hi = [before_d(dk + 3)]
+        for off in fwd:
+            lo.append(before_d(dk + (off - 2)))
+            hi.append(before_d(dk + (off + 3)))
+        if len(sidx):
+            for off in offs:
+                lo.append(nd + before_s(dk + (off - 2)))
+                hi.append(nd + before_s(dk + (off + 3)))
+        lo = np.stack(lo, axis=1)
+        hi = np.stack(hi, axis=1)
+        _dense_cell_sums(apos, am, lo, hi, dc, r_out, eps, max_pairs, aacc, st)
+    acc[allidx] += aacc
+
+
+def _dense_cell_sums(apos, am, lo, hi, dc, r_out, eps, max_pairs, aacc, st):
+    """The dense cells: row sums and column sums of 1 / (R + eps) blocks.
+
+    Cell c owns the rows [lo[c, 0], lo[c, 0] + dc[c]); its columns are the
+    ranges [lo[c], hi[c]) concatenated, the first ``dc[c]`` being the rows
+    themselves (one-sided: only row sums; the diagonal is zeroed), the rest
+    two-sided (row and column sums).
+    """
+    blk = min(_BLOCK, max_pairs)
+    buf = np.empty(blk)
+    fbuf = np.empty(blk, dtype=bool)
+    ncol = np.maximum(hi - lo, 0).sum(axis=1)
+    rows0 = lo[:, 0].tolist()
+    dcl = dc.tolist()
+    cap = max(blk, 1 << 22)               # column indices built per batch of cells
+    csum = np.cumsum(ncol)
+    max_block = 0
+    evaluated = 0
+    c_lo = 0
+    ncell = len(dc)
+    while c_lo < ncell:
+        base = int(csum[c_lo - 1]) if c_lo else 0
+        c_hi = int(np.searchsorted(csum, base + cap, "right"))
+        c_hi = min(max(c_hi, c_lo + 1), ncell)
+        idx = _concat_ranges(lo[c_lo:c_hi], hi[c_lo:c_hi])
+        ends = (csum[c_lo:c_hi] - base).tolist()
+        o0 = 0
+        for c in range(c_lo, c_hi):
+            o1 = ends[c - c_lo]
+            cols = idx[o0:o1]
+            o0 = o1
+            nc = len(cols)
+            r0 = rows0[c]
+            nown = dcl[c]
+            r1 = r0 + nown
+            if nc < 2:
+                continue
+            cp = apos[cols]
+            cm = am[cols]
+            del cols
+            col_acc = np.zeros(nc - nown)
+            # rows [q0, q1) take the columns from their own first one on: the
+            # h x h square (both orders, row sums only, diagonal zeroed), then
+            # the rest of the cell's own sinks and the other cells' (row and
+            # column sums), so every pair is evaluated once
+            nr = min(max(1, blk // nc), _ROWS) if nc <= blk else 1
+            for q0 in range(r0, r1, nr):
+                q1 = min(q0 + nr, r1)
+                h = q1 - q0
+                k0 = q0 - r0                       # column of row q0 itself
+                rows = apos[q0:q1]
+                rm = am[q0:q1]
+                cw = min(nc - k0, max(blk // h, 1))
+                for c0 in range(k0, nc, cw):
+                    c1 = min(c0 + cw, nc)
+                    w = c1 - c0
+                    d = buf[:h * w].reshape(h, w)
+                    # R by cdist (coordinate differences, as the pair list did;
+                    # "sqeuclidean" + sqrt is 10 % faster than "euclidean")
+                    cdist(rows, cp[c0:c1], "sqeuclidean", out=d)
+                    np.sqrt(d, out=d)
+                    far = fbuf[:h * w].reshape(h, w)
+                    np.greater_equal(d, r_out, out=far)
+                    d += eps
+                    np.divide(1.0, d, out=d)
+                    if far.any():
+                        np.copyto(d, 0.0, where=far)
+                    if c0 < k0 + h:                # the diagonal: row k is column k0 + k
+                        k_hi = min(h, c1 - k0)
+                        f0 = k0 - c0
+                        d.reshape(-1)[f0:f0 + k_hi * (w + 1):w + 1] = 0.0
+                    aacc[q0:q1] += d @ cm[c0:c1]
+                    t0 = max(c0, k0 + h)
+                    if c1 > t0:
+                        part = rm @ d[:, t0 - c0:]
+                        t1 = min(c1, nown)
+                        if t1 > t0:            # the cell's own later sinks
+                            aacc[r0 + t0:r0 + t1] += part[:t1 - t0]
+                        if c1 > nown:          # the other cells' sinks
+                            u0 = max(t0, nown)
+                            col_acc[u0 - nown:c1 - nown] += part[u0 - t0:]
+                    max_block = max(max_block, h * w)
+                    evaluated += h * w
+            if nc > nown:
+                aacc[idx[o0 - nc + nown:o0]] += col_acc          # the column indices are distinct
+        c_lo = c_hi
+    st["max_block_pairs"] = max(st["max_block_pairs"], max_block)
+    st["dense_pairs_evaluated"] = evaluated
+
+
+def _sparse_cell_sums(spos, sm, sk, sc, snb, before, fwd, r_out, eps, max_pairs, sacc, st):
+    """The pairs between sinks of sparse cells (cell-sorted ``spos``).
+
+    Chunks of consecutive sparse cells whose sinks' neighbourhood counts
+    ``snb`` (sinks in the 5 x 5 x 5 cells around a cell: an upper bound on
+    a sink's partners) add up to at most ``max_pairs``, which bounds the
+    pairs of either query.  Pairs inside a chunk: `cKDTree.query_pairs` (each once);
+    pairs between a chunk and the sparse sinks of the cells after it in key
+    order within reach (its "band"): `cKDTree.sparse_distance_matrix` of the
+    chunk against the band (each once).  A pair belongs to the chunk of its
+    sink with the smaller cell key, so every pair is summed exactly once.
+    """
+    ncell = len(sk)
+    per_cell = sc * snb
+    csum = np.cumsum(per_cell)
+    cstart = np.concatenate([[0], np.cumsum(sc)])
+    c_lo = 0
+    while c_lo < ncell:
+        base = int(csum[c_lo - 1]) if c_lo else 0
+        c_hi = int(np.searchsorted(csum, base + max_pairs, "right"))
+        c_hi = min(max(c_hi, c_lo + 1), ncell)
+        st["max_chunk_pairs"] = max(st["max_chunk_pairs"], int(csum[c_hi - 1]) - base)
+        p0, p1 = int(cstart[c_lo]), int(cstart[c_hi])
+        ck = sk[c_lo:c_hi]
+        tree = cKDTree(spos[p0:p1])
+        pairs = tree.query_pairs(r_out, output_type="ndarray")
+        if len(pairs):
+            i, j = pairs[:, 0], pairs[:, 1]
+            del pairs
+            d = spos[p0:p1][i] - spos[p0:p1][j]
+            r = np.sqrt(np.einsum("ij,ij->i", d, d))
+            del d
+            keep = r < r_out                # query_pairs includes R == r_out
             i, j, r = i[keep], j[keep], r[keep]
-        w = 1.0 / (r + epsilon)
-        phi -= np.bincount(i, weights=w * mass[j], minlength=n)
-        phi -= np.bincount(j, weights=w * mass[i], minlength=n)
-    return cu.G * phi
+            w = 1.0 / (r + eps)
+            sacc[p0:p1] += np.bincount(i, weights=w * sm[p0 + j], minlength=p1 - p0)
+            sacc[p0:p1] += np.bincount(j, weights=w * sm[p0 + i], minlength=p1 - p0)
+            del i, j, r, w, keep
+        # the band: sparse sinks after the chunk in the forward reach of its cells
+        lo = [before(ck + 1)]
+        hi = [before(ck + 3)]
+        for off in fwd:
+            lo.append(before(ck + (off - 2)))
+            hi.append(before(ck + (off + 3)))
+        lo = np.maximum(np.concatenate(lo), p1)
+        hi = np.concatenate(hi)
+        ok = hi > lo
+        band = _union_ranges(lo[ok], hi[ok])
+        if len(band):
+            res = tree.sparse_distance_matrix(cKDTree(spos[band]), r_out, output_type="ndarray")
+            i, j, r = res["i"], res["j"], res["v"]
+            del res
+            keep = r < r_out
+            i, j, r = i[keep], j[keep], r[keep]
+            w = 1.0 / (r + eps)
+            sacc[p0:p1] += np.bincount(i, weights=w * sm[band[j]], minlength=p1 - p0)
+            sacc[band] += np.bincount(j, weights=w * sm[p0 + i], minlength=len(band))
+        c_lo = c_hi
+
+
+def _union_ranges(lo, hi):
+    """Sorted distinct indices covered by the ranges [lo, hi)."""
+    if not len(lo):
+        return np.zeros(0, np.intp)
+    o = np.argsort(lo, kind="stable")
+    lo, hi = lo[o], np.maximum.accumulate(hi[o])
+    # merge: a range starts a new run when it begins after every earlier end
+    new = np.empty(len(lo), bool)
+    new[0] = True
+    new[1:] = lo[1:] > hi[:-1]
+    starts = lo[new]
+    run = np.cumsum(new) - 1
+    ends = np.zeros(len(starts), hi.dtype)
+    np.maximum.at(ends, run, hi)
+    return _concat_ranges(starts, ends)
+
+
+def _onesided_sums(pos, mass, bound, r_out, eps, max_pairs, acc, st):
+    """All pairs by chunks of sinks against all sinks (`sparse_distance_matrix`).
+
+    Used only when the cells cannot be keyed (positions spread over more than
+    ~1e6 cells per axis).  ``bound[k]`` >= the sinks within ``r_out`` of sink
+    k (itself included); a chunk's bounds add up to at most ``max_pairs`` (one
+    sink at least).
+    """
+    tree = cKDTree(pos)
+    cum = np.concatenate([[0], np.cumsum(bound)])
+    m = len(pos)
+    s = 0
+    while s < m:
+        e = int(np.searchsorted(cum, cum[s] + max_pairs, "right")) - 1
+        e = min(max(e, s + 1), m)
+        st["max_chunk_pairs"] = max(st["max_chunk_pairs"], int(cum[e] - cum[s]))
+        res = cKDTree(pos[s:e]).sparse_distance_matrix(tree, r_out, output_type="ndarray")
+        i, j, r = res["i"], res["j"], res["v"]
+        keep = (r < r_out) & (i + s != j)     # the query includes R == r_out and the sink itself
+        i, j, r = i[keep], j[keep], r[keep]
+        acc[s:e] += np.bincount(i, weights=mass[j] / (r + eps), minlength=e - s)
+        s = e
 
 
 def local_potential_naive(pos, mass, r_pot_out=2.0, epsilon=0.05):
