@@ -579,11 +579,16 @@ def enclosed_potential(r_k, r_sinks, m_sinks, r_pot_out=2.0, epsilon=0.05,
     return phi if np.ndim(r_k) else float(phi[0])
 
 
-def _sink_arrays(snap):
+def _sink_arrays(snap, ids=None):
+    """Ids, positions and masses of a snapshot's live sinks (``ids`` replaces
+    the file's; sinks kept in their slot after a merger are left out)."""
     s = snap.sinks
     if len(s) == 0:
         return np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0)
-    return np.asarray(s["id"]), np.asarray(s["pos"], float), np.asarray(s["mass"], float)
+    ids = np.asarray(s["id"] if ids is None else ids, np.int64)
+    live = ~np.asarray(s["merged"], bool) if "merged" in s else np.ones(len(ids), bool)
+    return (ids[live], np.asarray(s["pos"], float)[live],
+            np.asarray(s["mass"], float)[live])
 
 
 def potential_change_data(series, r_pot_out=2.0, epsilon=0.05):
@@ -597,7 +602,9 @@ def potential_change_data(series, r_pot_out=2.0, epsilon=0.05):
     ----------
     series : sequence of `clustertrace.Snapshot`
         A `SnapshotSeries` or any time-ordered sequence of snapshots with sink
-        columns ``id``, ``pos``, ``mass``.
+        columns ``pos``, ``mass`` and ``id``; where the files carry no sink
+        ids (Phantom, sphNG) they are reconstructed as `clustertrace.trace`
+        does (`clustertrace.reconstruct.sink_identities`).
     r_pot_out, epsilon : float or Quantity
         As in eq. 4.1 [pc].
 
@@ -616,9 +623,14 @@ def potential_change_data(series, r_pot_out=2.0, epsilon=0.05):
     """
     r_out = float(cu.to_code(r_pot_out, cu.LENGTH, name="r_pot_out"))
     eps = float(cu.to_code(epsilon, cu.LENGTH, name="epsilon"))
+    snaps = list(series)
+    known = [None] * len(snaps)
+    if any(len(s.sinks) and "id" not in s.sinks for s in snaps):
+        from .reconstruct import sink_identities
+        known = sink_identities(snaps)
     steps = []
-    for snap in series:
-        ids, pos, mass = _sink_arrays(snap)
+    for snap, given in zip(snaps, known):
+        ids, pos, mass = _sink_arrays(snap, given)
         phi = local_potential(pos, mass, r_out, eps) if len(ids) else np.zeros(0)
         steps.append((snap.time, ids, phi))
     return potential_change_table(steps)

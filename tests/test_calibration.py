@@ -5,11 +5,14 @@ steady potentials at -1e9..-5e9 cm^2 s^-2, clustered ones scattering at
 -1.3e10..-1e11), one population with no break, and the pipeline's own Fig.
 4.1 table of a synthetic series.
 """
+import os
+
 import numpy as np
 import pandas as pd
 import pytest
 
 from clustertrace.calibration import THESIS_PHI_BG, calibrate_phi_bg, phi_bg_from_depth
+from conftest import SHARED_DATA
 
 
 def _pairs(n_shallow=300, n_deep=300, s_shallow=0.02, s_deep=0.3, seed=0,
@@ -62,3 +65,23 @@ def test_depth_fallback():
     value, deep = phi_bg_from_depth(pos, np.full(4, 100.0))
     assert deep < 0 and value == pytest.approx(0.1 * deep)
     assert phi_bg_from_depth(pos[:1], [1.0]) == (None, None)
+
+
+PHANTOM = os.path.join(SHARED_DATA, "phantom-cluster")
+
+
+@pytest.mark.skipif(not os.path.isdir(PHANTOM),
+                    reason="the shared Phantom run (../shared/data/phantom-cluster) is absent")
+def test_phantom_run_from_the_api_shows_no_break():
+    """Phantom dumps carry no sink ids: `potential_change_data` reconstructs
+    them as the pipeline does and gives the pipeline's 627 pairs (measured
+    through `clustertrace trace`); the run shows no rise of the scatter
+    towards deeper potentials, and the calibration says so."""
+    from clustertrace import open_series
+    from clustertrace.potentials import potential_change_data
+    data = potential_change_data(open_series(PHANTOM))
+    assert len(data) == 627
+    assert set(data["sink"]) <= set(range(1, 50))
+    cal = calibrate_phi_bg(data)
+    assert cal.method == "no-break" and cal.phi_bg is None
+    assert "1.5 times" in cal.warning
