@@ -208,17 +208,19 @@ def test_trace_on_the_shared_phantom_run(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_sparse_cadence_warns_that_the_history_is_incomplete(tmp_path, capsys):
-    """Five dumps 0.24 Myr apart (every fifth of the shared run's): the
-    reconstruction assigns only part of the sinks' mass growth (82 % measured
-    by the issue's author), and the summary says so with a warning below
-    95 %.  Slow: about 2 min and 1.3 GB."""
+    """Five dumps 0.24 Myr apart (every fifth of the shared run's), without
+    the sink time series: the reconstruction assigns only part of the sinks'
+    mass growth (82 % measured by the issue's author), and the summary says
+    so with a warning below 95 %.  Slow: about 2 min and 1.3 GB."""
     if not os.path.exists(os.path.join(PHANTOM, "cluster_00080")):
         pytest.skip(f"the shared Phantom run is absent ({PHANTOM})")
     files = sorted(glob.glob(os.path.join(PHANTOM, "cluster_000[3-8]*")))[::5]
     assert len(files) == 5
     out = tmp_path / "sparse"
+    # without the .sink time series (with it the paths between dumps are known
+    # and 99.995 % is assigned)
     assert main(["trace", *files, "--out", str(out), "--quiet", "--set", "maps.npix=64",
-                 "--set", "maps.zoom_npix=32"]) == 0
+                 "--set", "maps.zoom_npix=32", "--set", 'history.sink_tracks=""']) == 0
     text = capsys.readouterr().out
     r = pl.PipelineResult.from_dir(out)
     explained = r.manifest("history")["explained"]
