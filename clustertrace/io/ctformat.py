@@ -176,14 +176,8 @@ def index(path, **kwargs) -> SeriesEntry | None:
     reading it.  Never raises.
     """
     path = os.fspath(path)
-    if not h5h.starts_like_hdf5(path):
-        return None
-    try:
-        fid = h5h.open_readonly(path)
-    except Exception:
-        return None
-    try:
-        root = h5h.root(fid)
+
+    def read(root):
         if h5h.vlen_str(root, "format") != FORMAT_NAME:
             return None
         if int(h5h.scalar(root, "format_version")) != FORMAT_VERSION:
@@ -194,12 +188,10 @@ def index(path, **kwargs) -> SeriesEntry | None:
         for kind in ("gas", "sinks"):
             grp = h5h.group(root, kind)
             counts.append(0 if grp is None else int(h5h.scalar(grp, "count")))
-        has_events = h5h.has_link(root, "events")
-    except Exception:
-        return None
-    finally:
-        fid.close()
-    return SeriesEntry(path, time, FORMAT_NAME, counts[0], counts[1], has_events)
+        return SeriesEntry(path, time, FORMAT_NAME, counts[0], counts[1],
+                           h5h.has_link(root, "events"))
+
+    return h5h.read_index(path, read)
 
 
 def read_snapshot(path) -> Snapshot:

@@ -246,14 +246,8 @@ def index(path, *, units=None, sink_type=5, hubble_scaling=None) -> SeriesEntry 
     then sniffs and reads it.  Never raises.
     """
     path = os.fspath(path)
-    if not h5h.starts_like_hdf5(path):
-        return None
-    try:
-        fid = h5h.open_readonly(path)
-    except Exception:
-        return None
-    try:
-        root = h5h.root(fid)
+
+    def read(root):
         hd = h5h.group(root, "Header")
         if hd is None or h5h.has_attr(root, "format") or h5h.has_link(root, "Code") \
                 or h5h.has_attr(hd, "Code"):
@@ -267,11 +261,9 @@ def index(path, *, units=None, sink_type=5, hubble_scaling=None) -> SeriesEntry 
         for t in (0, sink_type):
             present = h5h.group(root, f"PartType{t}") is not None
             counts.append(int(numpart[t]) if present and t < numpart.size else 0)
-    except Exception:
-        return None
-    finally:
-        fid.close()
-    return SeriesEntry(path, time, FORMAT_NAME, counts[0], counts[1], False)
+        return SeriesEntry(path, time, FORMAT_NAME, counts[0], counts[1], False)
+
+    return h5h.read_index(path, read)
 
 
 def _count(hd, name, t):

@@ -50,6 +50,24 @@ def starts_like_hdf5(path) -> bool:
         os.close(fd)
 
 
+def read_index(path, read):
+    """``read(root group)`` of an HDF5 file, or None: the file is not HDF5,
+    cannot be opened, or ``read`` raises.  Never raises; always closes the
+    file.  The frame of every reader's ``index``."""
+    if not starts_like_hdf5(path):
+        return None
+    try:
+        fid = open_readonly(path)
+    except Exception:
+        return None
+    try:
+        return read(root(fid))
+    except Exception:
+        return None
+    finally:
+        fid.close()
+
+
 def open_readonly(path):
     """A low-level read-only FileID (close it with ``.close()``); raises on failure."""
     return h5f.open(os.fsencode(path), h5f.ACC_RDONLY)
