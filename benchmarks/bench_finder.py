@@ -59,6 +59,9 @@ from clustertrace.finder import (FinderParameters, apply_cuts, find_clusters,  #
                                  reference_walk, _potential_walk)
 from clustertrace.potentials import local_potential, local_potential_sorted, spatial_order  # noqa: E402
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from bench_memory import reset_peak_rss                      # noqa: E402  (one VmHWM reset)
+
 #: The commit before issue #16's scale work (query_pairs pair list, O(n)
 #: enclosed potential per ratio test, pdist boundness energy).
 BEFORE_COMMIT = "757e91e"
@@ -199,16 +202,6 @@ def _status_mb(field):
     raise KeyError(field)
 
 
-def _reset_peak():
-    """Restart VmHWM from the current resident set (Linux: clear_refs = 5)."""
-    try:
-        with open("/proc/self/clear_refs", "w") as fh:
-            fh.write("5")
-        return True
-    except OSError:
-        return False
-
-
 # --------------------------------------------------------------------------
 # part 2: one scale case in a child process
 # --------------------------------------------------------------------------
@@ -218,7 +211,7 @@ def run_case(pop, n, before):
     p = POPULATIONS[pop](n)
     prm = FinderParameters()
     find_clusters(p.pos[:2000], p.mass[:2000], p.vel[:2000])      # warm-up (imports, caches)
-    reset = _reset_peak()
+    reset = reset_peak_rss()
     base = _status_mb("VmRSS" if reset else "VmHWM")
     c0, w0 = time.process_time(), time.perf_counter()
     res = find_clusters(p.pos, p.mass, p.vel)
@@ -258,7 +251,7 @@ def run_case(pop, n, before):
     if before:
         old = load_before()
         if old is not None:
-            _reset_peak()
+            reset_peak_rss()
             base_o = _status_mb("VmRSS")
             c = time.process_time()
             ro = old.find_clusters(p.pos, p.mass, p.vel)
