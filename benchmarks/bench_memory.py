@@ -109,7 +109,7 @@ def write_memory_series(folder, n_gas=10**7, *, n_snapshots=4, n_sinks=300,
         ``formation_snapshots`` (snapshots before a formation), ``seconds``.
     """
     from clustertrace.io.ctformat import write_snapshot
-    from clustertrace.snapshot import ACCRETION_COLUMNS, EventLog, Snapshot
+    from clustertrace.core.snapshot import ACCRETION_COLUMNS, EventLog, Snapshot
     import pandas as pd
 
     t_start = time.perf_counter()

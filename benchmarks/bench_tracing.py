@@ -27,7 +27,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from clustertrace import synthetic as sy                     # noqa: E402
 from clustertrace.finder import find_clusters                # noqa: E402
-from clustertrace.snapshot import Snapshot                   # noqa: E402
+from clustertrace.core.snapshot import Snapshot                   # noqa: E402
 from clustertrace.tracing import trace                       # noqa: E402
 
 

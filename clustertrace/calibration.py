@@ -37,7 +37,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from . import units as cu
+from .core import units as cu
 
 __all__ = ["PhiBgCalibration", "calibrate_phi_bg", "phi_bg_from_depth", "THESIS_PHI_BG"]
 

@@ -42,11 +42,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from . import units as cu
+from .core import units as cu
 from .energies import (binding_ratios, gravitational_energy_pairwise,
                        gravitational_energy_spherical, kinetic_energy,
                        tidal_energy_pairwise, tidal_energy_spherical, tidal_energy_vector)
-from .history import _release
 from .properties import centre_of_mass, half_mass_radius, local_density
 from .tidal import REFERENCES, tidal_forces
 
@@ -313,7 +312,7 @@ def _read_frame(snap, history, neighbours, keep_all_gas):
         gid, gvel = gid_all[keep], gv_all[keep]
         if keep_all_gas:
             all_pos, all_mass, all_sink = gp_all, gm_all, np.where(keep, sid, -1)
-        _release(snap.gas)
+        snap.gas.release()
     return _Frame(float(snap.time), ids, pos, vel, mass, rho, gsink, gpos, gmass, gid, gvel,
                   all_pos, all_mass, all_sink)
 
@@ -605,7 +604,7 @@ def system_map_table(series, systems, snapshots, *, history=None, background=200
             sk, tacc = history.lookup(np.asarray(snap.gas["id"], np.int64))
             gsink = np.where((sk >= 0) & (tacc > t), sk, -1)
         if len(snap.gas):
-            _release(snap.gas)
+            snap.gas.release()
         owned = np.zeros(len(gpos), bool)
         for name, mem in sets.items():
             ss, gs = np.isin(sid, mem), np.isin(gsink, mem)

@@ -44,10 +44,10 @@ from typing import NamedTuple
 import numpy as np
 import astropy.units as u
 
-from . import units as cu
+from .core import units as cu
 from .properties import centre_of_mass
-from .tidal import (REFERENCES, _mass, _pos, _soft, _system, select_within,
-                    system_gravity, tidal_forces)
+from .gravity import force_law, inv_r, system_gravity
+from .tidal import REFERENCES, select_within, system_arrays, tidal_forces
 
 __all__ = ["TidalEnergy", "ENERGETICS_UNITS", "kinetic_energy",
            "gravitational_energy_pairwise", "gravitational_energy_spherical",
@@ -136,7 +136,7 @@ def gravitational_energy_pairwise(pos, mass, softening=0.0, *, G=cu.G, method="d
     G : float
         Gravitational constant [pc^3 Msun^-1 Myr^-2].
     method : {"direct", "tree"}
-        Gravity solver (`clustertrace.tidal.system_gravity`).
+        Gravity solver (`clustertrace.gravity.system_gravity`).
 
     Returns
     -------
@@ -144,11 +144,11 @@ def gravitational_energy_pairwise(pos, mass, softening=0.0, *, G=cu.G, method="d
         E_grav = -G sum_{i<j} m_i m_j / r_ij = 1/2 sum_i m_i phi_i
         [Msun (pc/Myr)^2], <= 0.
     """
-    p = _pos(pos, "pos")
-    m = _mass(mass, p.shape[0], "mass")
+    p = cu.positions(pos, "pos")
+    m = cu.per_particle(mass, p.shape[0], cu.MASS, "mass")
     if p.shape[0] < 2:
         return 0.0
-    phi, _ = system_gravity(p, m, _soft(softening, p.shape[0], "softening"), G=G,
+    phi, _ = system_gravity(p, m, cu.per_particle(softening, p.shape[0], cu.LENGTH, "softening", default=0.0), G=G,
                             method=method)
     return float(0.5 * (m * phi).sum())
 
@@ -179,39 +179,15 @@ def gravitational_energy_spherical(pos, mass, *, softening=0.0, exclude_self=Fal
         E_grav,sph = -G sum_i m_i M / |x_i - x_com| [Msun (pc/Myr)^2], <= 0.
         No factor 1/2: each member meets the whole mass once.
     """
-    p = _pos(pos, "pos")
-    m = _mass(mass, p.shape[0], "mass")
+    p = cu.positions(pos, "pos")
+    m = cu.per_particle(mass, p.shape[0], cu.MASS, "mass")
     if p.shape[0] < 2:
         return 0.0
-    h = _soft(softening, p.shape[0], "softening")
+    h = cu.per_particle(softening, p.shape[0], cu.LENGTH, "softening", default=0.0)
     r = np.sqrt(((p - centre_of_mass(p, m)) ** 2).sum(axis=1))
-    inv = _inv_r(r, h)
+    inv = inv_r(r, h)
     mcen = m.sum() - m if exclude_self else m.sum()
     return float(-G * (m * mcen * inv).sum())
-
-
-def _inv_r(r, h):
-    """1/r, or the solver's softened -phi kernel where h > 0."""
-    out = np.empty_like(r)
-    soft = h > 0
-    with np.errstate(divide="ignore"):
-        out[~soft] = 1.0 / r[~soft]
-    if soft.any():
-        from refsolver import soft_phi
-        out[soft] = -soft_phi(r[soft], h[soft])
-    return out
-
-
-def _force_law(r, h):
-    """|acceleration| per unit G m: 1/r^2, or the softened law where h > 0."""
-    out = np.empty_like(r)
-    soft = h > 0
-    with np.errstate(divide="ignore"):
-        out[~soft] = 1.0 / r[~soft] ** 2
-    if soft.any():
-        from refsolver import soft_force
-        out[soft] = soft_force(r[soft], h[soft])
-    return out
 
 
 # --------------------------------------------------------------------------
@@ -245,8 +221,8 @@ def tidal_energy_vector(member_pos, member_mass, external_pos, external_mass, *,
         sum of w_i > 0 (the E_tid used), ``absolute`` = sum |w_i| (eq. 7.2 as
         written).
     """
-    mp = _pos(member_pos, "member_pos")
-    mm = _mass(member_mass, mp.shape[0], "member_mass")
+    mp = cu.positions(member_pos, "member_pos")
+    mm = cu.per_particle(member_mass, mp.shape[0], cu.MASS, "member_mass")
     if forces is None:
         forces = tidal_forces(mp, mm, external_pos, external_mass, **kwargs)
     w = mm * (forces.offset * forces.tidal).sum(axis=1)
@@ -260,8 +236,8 @@ def _pair_pulls(mp, mh, ep, eh, em, G):
     hi = np.broadcast_to(mh[:, None], r.shape).ravel()
     hj = np.broadcast_to(eh[None, :], r.shape).ravel()
     rr = r.ravel()
-    fi = _force_law(rr, hi)
-    fj = _force_law(rr, hj)
+    fi = force_law(rr, hi)
+    fj = force_law(rr, hj)
     both = (hi > 0) & (hj > 0)
     law = np.where(both, 0.5 * (fi + fj), np.where(hi > 0, fi, fj)).reshape(r.shape)
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -299,8 +275,9 @@ def tidal_energy_pairwise(member_pos, member_mass, external_pos, external_mass, 
         ``compressive`` = minus the sum over the others, ``absolute`` = eq. 7.3
         as written (all pairs).
     """
-    mp, mm, mh, ep, em, eh = _system(member_pos, member_mass, softening, external_pos,
-                                     external_mass, external_softening)
+    mp, mm, mh, ep, em, eh = system_arrays(
+        member_pos, member_mass, softening, external_pos, external_mass,
+        external_softening)
     n = mp.shape[0]
     if reference not in REFERENCES:
         raise ValueError(f"reference must be one of {REFERENCES}, not {reference!r}")
@@ -356,10 +333,10 @@ def tidal_energy_spherical(member_pos, member_mass, external_pos, external_mass,
         ``expansive`` and ``absolute``; ``compressive`` is 0 (every term of
         eq. 7.4 is the stretching along the line to j; see module notes).
     """
-    mp = _pos(member_pos, "member_pos")
-    mm = _mass(member_mass, mp.shape[0], "member_mass")
-    ep = _pos(external_pos, "external_pos")
-    em = _mass(external_mass, ep.shape[0], "external_mass")
+    mp = cu.positions(member_pos, "member_pos")
+    mm = cu.per_particle(member_mass, mp.shape[0], cu.MASS, "member_mass")
+    ep = cu.positions(external_pos, "external_pos")
+    em = cu.per_particle(external_mass, ep.shape[0], cu.MASS, "external_mass")
     rh = cu.to_code(r_half, u.pc, name="r_half")
     if mp.shape[0] == 0 or ep.shape[0] == 0:
         return TidalEnergy(0.0, 0.0, 0.0)
@@ -456,8 +433,9 @@ def system_energetics(member_pos, member_vel, member_mass, external_pos, externa
         spherical ratios below 1), ``median_tidal_ratio`` (Fig. 7.10).
         Units in `ENERGETICS_UNITS`.
     """
-    mp, mm, mh, ep, em, eh = _system(member_pos, member_mass, softening, external_pos,
-                                     external_mass, external_softening)
+    mp, mm, mh, ep, em, eh = system_arrays(
+        member_pos, member_mass, softening, external_pos, external_mass,
+        external_softening)
     n = mp.shape[0]
     mv = _vel(member_vel, n, "member_vel")
     rad = None if radius is None else cu.to_code(radius, u.pc, name="radius")

@@ -47,7 +47,7 @@ import astropy.units as u
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 
-from . import units as cu
+from .core import units as cu
 from .potentials import BEYOND_FORMS, ENCLOSED_FORMS, local_potential_sorted, spatial_order
 
 __all__ = ["FinderParameters", "ClusterResult", "find_clusters",
@@ -875,7 +875,7 @@ def find_clusters(positions, masses=None, velocities=None, *, method="potential"
         On a bad shape, non-finite values, non-positive masses, an unknown
         method or a bad parameter (the message names the argument).
     """
-    from .snapshot import Snapshot
+    from .core.snapshot import Snapshot
     if isinstance(positions, Snapshot):
         if masses is not None or velocities is not None:
             raise ValueError("masses/velocities: omit them when a Snapshot is given")

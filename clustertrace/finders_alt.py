@@ -19,7 +19,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from . import units as cu
+from .core import units as cu
 
 __all__ = ["fof_labels", "hdbscan_labels", "default_linking_length"]
 

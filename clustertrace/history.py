@@ -19,7 +19,7 @@ vx, vy, vz       pc/Myr  velocity just before accretion (NaN if unknown)
 
 plus a per-sink creation table (``sink_id, protosink_id, time,
 n_members``).  `AccretionHistory.from_events` builds both from the exact
-`~clustertrace.snapshot.EventLog` of our runs; a reconstructed history (e.g.
+`~clustertrace.core.snapshot.EventLog` of our runs; a reconstructed history (e.g.
 from Phantom dumps) gives ``AccretionHistory(table, creation)`` with at least
 ``gas_id, sink_id, time`` and ideally ``confidence``.
 
@@ -30,41 +30,9 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from .ids import rows_of
+
 __all__ = ["AccretionHistory"]
-
-
-def _release(pset, name=None):
-    """Free the columns (or column ``name``) of a file-backed ParticleSet
-    (in-memory sets keep theirs)."""
-    if getattr(pset, "_loader", None) is not None:
-        pset.release(name)
-
-
-def _rows_of(ids, wanted, block=1 << 20):
-    """Rows of ``ids`` whose value is in ``wanted``, in row order.
-
-    In blocks of ``ids``, so that the temporaries are those of one block (np.isin
-    on the whole makes several arrays the size of ``ids``, or sorts them): a
-    look-up table over the range of ``wanted`` when it is not much larger
-    than ``ids``, else a binary search in the sorted ``wanted``.
-    """
-    ids = np.asarray(ids)
-    w = np.sort(np.asarray(wanted).ravel())     # (np.unique: slow hash path in numpy 2.4)
-    if not len(ids) or not len(w):
-        return np.zeros(0, np.int64)
-    table = (ids.dtype.kind in "iu" and w.dtype.kind in "iu"
-             and int(w[-1]) - int(w[0]) <= 2 * len(ids) + (1 << 20))
-    out = []
-    for a in range(0, len(ids), block):
-        b = ids[a:a + block]
-        if table:
-            hit = np.isin(b, w, kind="table")
-        else:
-            j = np.searchsorted(w, b)
-            np.minimum(j, len(w) - 1, out=j)
-            hit = w[j] == b
-        out.append(a + np.flatnonzero(hit))
-    return np.concatenate(out)
 
 
 TABLE_UNITS = {"gas_id": "", "sink_id": "", "time": "Myr", "mass": "Msun",
@@ -248,10 +216,10 @@ class AccretionHistory:
             gid = np.asarray(snap.gas["id"], np.int64)
             logged = np.concatenate([ev.creation_members["gas_id"].to_numpy(np.int64),
                                      ev.accretion["gas_id"].to_numpy(np.int64)])
-            sel = _rows_of(gid, logged)
+            sel = rows_of(gid, logged)
             gm = pd.Series(np.asarray(snap.gas["mass"], float)[sel], index=gid[sel])
             del gid
-            _release(snap.gas)
+            snap.gas.release()
         return cls.from_events(ev, gas_mass=gm)
 
     # -- internal index --------------------------------------------------------

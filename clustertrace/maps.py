@@ -23,8 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from . import units as cu
-from .history import _release
+from .core import units as cu
+from .ids import label_array
 
 __all__ = ["projected_kernel", "column_density", "ColumnDensityMap", "snapshot_map",
            "gas_scatter_table", "SIGMA_CGS"]
@@ -303,7 +303,7 @@ def snapshot_map(snap, *, axes=(0, 1), extent=None, npix=256, centre=None, width
         if history is None:
             raise ValueError("sink_ids needs the history")
         sid, tac = history.lookup(gas["id"])
-        _release(gas, "id")
+        gas.release("id")
         keep &= np.isin(sid, np.asarray(list(sink_ids), dtype=np.int64)) & (tac > snap.time)
         del sid, tac
     if select is not None:
@@ -321,7 +321,7 @@ def snapshot_map(snap, *, axes=(0, 1), extent=None, npix=256, centre=None, width
         vals = None if vals is None else vals[keep]
     del keep
     out = column_density(pos, m, h, axes=axes, extent=extent, npix=npix, values=vals)
-    _release(gas)
+    gas.release()
     return out
 
 
@@ -363,8 +363,7 @@ def gas_scatter_table(snap, history, *, sink_to_cluster=None, cluster_mass=None,
     later = (sid >= 0) & (tac > snap.time)
     cl = np.full(len(gid), -1, dtype=np.int64)
     if sink_to_cluster:
-        from .properties import _label_array
-        cl = np.where(later, _label_array(dict(sink_to_cluster), sid), -1)
+        cl = np.where(later, label_array(dict(sink_to_cluster), sid), -1)
     cm = np.full(len(gid), np.nan)
     if cluster_mass:
         s = pd.Series(dict(cluster_mass), dtype=float)
@@ -376,7 +375,7 @@ def gas_scatter_table(snap, history, *, sink_to_cluster=None, cluster_mass=None,
                        "sink_id": np.where(later, sid, -1),
                        "t_acc": np.where(later, tac, np.nan), "at_creation": acr & later,
                        "is_protosink": prt & later, "cluster_id": cl, "cluster_mass": cm})
-    _release(g)
+    g.release()
     df.attrs["units"] = {"x": "pc", "y": "pc", "z": "pc", "vx": "pc/Myr", "vy": "pc/Myr",
                          "vz": "pc/Myr", "rho": "Msun/pc3", "n": "cm-3", "mass": "Msun",
                          "t_acc": "Myr", "cluster_mass": "Msun"}

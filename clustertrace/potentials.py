@@ -43,7 +43,7 @@ import pandas as pd
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 
-from . import units as cu
+from .core import units as cu
 
 __all__ = ["local_potential", "local_potential_sorted", "spatial_order", "local_potential_naive", "enclosed_potential",
            "potential_change_data", "potential_change_scatter", "ENCLOSED_FORMS",

@@ -35,8 +35,8 @@ import numpy as np
 import pandas as pd
 from scipy.spatial import cKDTree
 
-from . import units as cu
-from .history import _release, _rows_of
+from .core import units as cu
+from .ids import label_array, rows_of
 
 __all__ = [
     "centre_of_mass", "half_mass_radius", "lagrangian_radius",
@@ -489,19 +489,6 @@ def labels_at(labels, k, time=None):
     return dict(lab)
 
 
-def _label_array(mapping, sink_ids):
-    out = np.full(len(sink_ids), -1, dtype=np.int64)
-    if mapping:
-        keys = np.fromiter(mapping.keys(), dtype=np.int64, count=len(mapping))
-        vals = np.fromiter(mapping.values(), dtype=np.int64, count=len(mapping))
-        o = np.argsort(keys)
-        keys, vals = keys[o], vals[o]
-        j = np.clip(np.searchsorted(keys, sink_ids), 0, len(keys) - 1)
-        hit = keys[j] == sink_ids
-        out[hit] = vals[j[hit]]
-    return out
-
-
 class _ClusteredAccretion:
     """Per-sink mass accreted during snapshot intervals at both ends of which
     the sink existed and was in a cluster (any cluster)."""
@@ -514,7 +501,7 @@ class _ClusteredAccretion:
     def update(self, t, ids, lab):
         if self.prev is not None and len(ids):
             t0, was_map = self.prev
-            was = _label_array(was_map, ids)
+            was = label_array(was_map, ids)
             both = (was >= 0) & (lab >= 0)
             if both.any():
                 sel = ids[both]
@@ -565,7 +552,7 @@ def _snapshot_arrays(snap, history, want_gas=True, gas_vel=False):
                "pos": snap.gas["pos"][keep], "mass": snap.gas["mass"][keep]}
         if gas_vel:
             gas["vel"] = snap.gas["vel"][keep]
-        _release(snap.gas)
+        snap.gas.release()
     return sinks, gas
 
 
@@ -612,7 +599,7 @@ def sink_table(series, history, labels=None, *, neighbours=(5, 6, 7), mu=cu.MU_D
             proto_rho = _protosink_density(snap, history)
         sinks, _ = _snapshot_arrays(snap, history, want_gas=False)
         ids = sinks["id"]
-        lab = _label_array(labels_at(labels, k, t), ids)
+        lab = label_array(labels_at(labels, k, t), ids)
         acc_cl.update(t, ids, lab)
         _, tmean, _ = history.sink_moments(ids, t)
         rho = local_density(sinks["pos"], sinks["mass"], neighbours) if len(ids) else np.zeros(0)
@@ -644,7 +631,7 @@ def _protosink_density(snap, history):
     gid = np.asarray(snap.gas["id"], dtype=np.int64)
     pid = sk["protosink_id"].to_numpy(dtype=np.int64)
     # the rows of the protosinks (few) first: no sort of all the gas ids
-    rows = _rows_of(gid, pid)
+    rows = rows_of(gid, pid)
     sub = gid[rows]
     del gid
     o = np.argsort(sub)
@@ -653,7 +640,7 @@ def _protosink_density(snap, history):
     rho = np.asarray(snap.gas["rho"], dtype=float)[rows[o[j]]] if len(sub) else \
         np.zeros(len(pid))
     out = dict(zip(sk.index.to_numpy(np.int64)[hit].tolist(), rho[hit].tolist()))
-    _release(snap.gas)
+    snap.gas.release()
     return out
 
 
@@ -759,7 +746,7 @@ def cluster_table(series, history, labels, *, mass_range=(0.1, 0.9)):
         lab_map = labels_at(labels, k, t)
         sinks, gas = _snapshot_arrays(snap, history, want_gas=bool(lab_map))
         ids = sinks["id"]
-        lab = _label_array(lab_map, ids)
+        lab = label_array(lab_map, ids)
         acc_cl.update(t, ids, lab)
         groups = {int(c): ids[lab == c] for c in np.unique(lab[lab >= 0])}
         rows += _group_rows(t, groups, sinks, gas, history, acc_cl, mass_range=mass_range)
@@ -799,7 +786,7 @@ def cluster_reservoir_table(series, history, members, *, mass_range=(0.1, 0.9),
         sinks, gas = _snapshot_arrays(snap, history, want_gas=True)
         if labels is not None:
             ids = sinks["id"]
-            acc_cl.update(t, ids, _label_array(labels_at(labels, k, t), ids))
+            acc_cl.update(t, ids, label_array(labels_at(labels, k, t), ids))
         rows += _group_rows(t, groups, sinks, gas, history, acc_cl, mass_range=mass_range)
     out = pd.DataFrame(rows, columns=list(CLUSTER_UNITS))
     return _finish(out, CLUSTER_UNITS)
@@ -865,7 +852,7 @@ def velocity_distance(snap, sink_ids, *, gas_radius=3.0, axis=1):
     gsel = rg <= gas_radius
     gv = snap.gas["vel"][gsel]
     gid = snap.gas["id"][gsel]
-    _release(snap.gas)
+    snap.gas.release()
     kms = float((cu.VELOCITY).to("km/s"))
     df = pd.DataFrame({
         "kind": ["sink"] * int(sel.sum()) + ["gas"] * int(gsel.sum()),

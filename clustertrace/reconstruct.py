@@ -70,9 +70,9 @@ import numpy as np
 import pandas as pd
 from scipy.optimize import linear_sum_assignment
 
-from . import units as cu
-from .errors import SnapshotError
-from .snapshot import Snapshot
+from .core import units as cu
+from .core.errors import SnapshotError
+from .core.snapshot import Snapshot
 
 ACCRETION_COLUMNS = ["gas_id", "sink_id", "t_start", "t_end", "mass", "x", "y", "z",
                      "rho", "vanished", "d_over_racc", "n_candidates", "confidence"]
@@ -954,7 +954,7 @@ def _strip(snap, drop=("id",)):
     """A lazy view of ``snap`` with only what a dump without logs would give:
     no event logs, no sink ids (nor the sink columns in ``drop``), and only
     the columns the reconstruction reads (`_GAS_KEEP`, `_SINK_KEEP`)."""
-    from .snapshot import ParticleSet
+    from .core.snapshot import ParticleSet
 
     g, k = snap.gas, snap.sinks
     gas = ParticleSet("gas", len(g), [c for c in _GAS_KEEP if c in g], loader=_Forward(g),

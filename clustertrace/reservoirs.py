@@ -16,8 +16,8 @@ snapshot.  Before the sink forms, its reservoir is centred on the protosink
 - `hmr_age_bins` -- mean reservoir half-mass radius per final-mass and age
   bin (large dots of Fig. 5.6).
 - `binding_energies` -- E_kin, E_th, E_grav of a set of particles; E_grav
-  goes through `_potential_energy`, the one place that calls the solver's
-  gravity (tree when available, else direct summation).
+  goes through `clustertrace.gravity.potential_energy` (the solver's octree
+  or direct summation).
 
 Code units (pc, Msun, Myr; energies Msun (pc/Myr)^2).  Tables carry
 ``attrs["units"]``.
@@ -27,10 +27,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-import refsolver
-
-from . import units as cu
-from .history import _release
+from .gravity import potential_energy
 
 __all__ = ["reservoir_table", "presink_profiles", "bin_profiles", "hmr_age_bins",
            "binding_energies", "mass_bin_labels", "DEFAULT_MASS_BINS",
@@ -39,64 +36,12 @@ __all__ = ["reservoir_table", "presink_profiles", "bin_profiles", "hmr_age_bins"
 #: Thesis final-sink-mass bin edges [Msun]: <100, 100-300, 300-1000, >1000.
 DEFAULT_MASS_BINS = (100.0, 300.0, 1000.0)
 
-#: Opening angle used for reservoir gravitational energies with the tree.
-TREE_THETA = 0.5
 
-#: Gravity sums over fewer particles than this run single-threaded.
-SERIAL_BELOW = 4096
 
 
 def default_r_grid(r_min=0.01, r_max=30.0, n=31):
     """Log-spaced radii [pc] for cumulative profiles (default 0.01-30 pc, 31 points)."""
     return np.geomspace(r_min, r_max, n)
-
-
-def _potential_energy(pos, mass, h=None, *, method="tree", theta=TREE_THETA):
-    """Gravitational potential energy 0.5 sum_i m_i phi_i [Msun (pc/Myr)^2].
-
-    The single gravity call of the analysis.  Uses
-    ``refsolver.tree_gravity`` (octree, monopole + quadrupole, opening angle
-    ``theta``) when the solver provides it and ``method == "tree"``, else the
-    exact ``refsolver.direct_gravity``.  Pair softening is the solver's
-    (cubic spline, support 2h; h = 0 means Newtonian point masses).
-
-    Parameters
-    ----------
-    pos : (N, 3) array_like
-        Positions [pc].
-    mass : (N,) array_like
-        Masses [Msun].
-    h : (N,) array_like or float, optional
-        Softening lengths [pc]; default 0.
-    method : {"tree", "direct"}
-    theta : float
-        Tree opening angle.
-    """
-    pos = np.ascontiguousarray(pos, dtype=float)
-    m = np.ascontiguousarray(mass, dtype=float)
-    n = len(m)
-    if n < 2:
-        return 0.0
-    hh = np.zeros(n) if h is None else np.ascontiguousarray(
-        np.broadcast_to(np.asarray(h, dtype=float), (n,)))
-    if method not in ("tree", "direct"):
-        raise ValueError(f"method must be 'tree' or 'direct', not {method!r}")
-    # many small reservoirs: OpenMP start-up and spinning dominates below a few
-    # thousand particles (50 ms per call on a loaded 2-core machine against
-    # 0.05 ms single-threaded), so small sums run on one thread
-    serial = n < SERIAL_BELOW and hasattr(refsolver, "set_threads")
-    if serial:
-        prev = refsolver.max_threads()
-        refsolver.set_threads(1)
-    try:
-        if method == "tree" and hasattr(refsolver, "tree_gravity"):
-            phi, _ = refsolver.tree_gravity(pos, m, hh, theta=theta, G=cu.G)
-        else:
-            phi, _ = refsolver.direct_gravity(pos, m, hh, G=cu.G)
-    finally:
-        if serial:
-            refsolver.set_threads(prev)
-    return 0.5 * float(np.dot(m, phi))
 
 
 def binding_energies(pos, vel, mass, u=None, h=None, *, vref=None, method="tree"):
@@ -116,7 +61,7 @@ def binding_energies(pos, vel, mass, u=None, h=None, *, vref=None, method="tree"
         Velocity the kinetic energy is measured against (the protosink's in
         Fig. 5.5); default the centre-of-mass velocity.
     method : {"tree", "direct"}
-        Gravity method, see `_potential_energy`.
+        Gravity method, see `clustertrace.gravity.potential_energy`.
 
     Returns
     -------
@@ -131,7 +76,7 @@ def binding_energies(pos, vel, mass, u=None, h=None, *, vref=None, method="tree"
         vref = (m[:, None] * v).sum(0) / m.sum()
     e_kin = 0.5 * float(np.dot(m, ((v - np.asarray(vref)) ** 2).sum(axis=1)))
     e_th = 0.0 if u is None else float(np.dot(m, np.broadcast_to(u, m.shape)))
-    return e_kin, e_th, _potential_energy(p, m, h, method=method)
+    return e_kin, e_th, potential_energy(p, m, h, method=method)
 
 
 # ---------------------------------------------------------------------------
@@ -231,7 +176,7 @@ def reservoir_state(snap, history, *, gas_columns=()):
     st.stop = np.searchsorted(st.group, np.arange(K), side="right")
     st.n_gas = st.stop - st.start
     st.m_gas = np.bincount(st.group, st.mass, minlength=K) if K else np.zeros(0)
-    _release(snap.gas)
+    snap.gas.release()
     return st
 
 
@@ -333,7 +278,7 @@ def presink_profiles(series, history, r_grid=None, *, lead=None, energies=True,
         ("h", default, the solver's softened gravity), a constant [pc], or
         None for point masses (the thesis's plain N^2 sum).
     method : {"tree", "direct"}
-        Gravity method of `_potential_energy`.
+        Gravity method of `clustertrace.gravity.potential_energy`.
     sink_ids : sequence of int, optional
         Restrict to these sinks.
 
@@ -390,7 +335,7 @@ def presink_profiles(series, history, r_grid=None, *, lead=None, energies=True,
                     if n < 2:
                         continue
                     if n not in cache:
-                        cache[n] = _potential_energy(
+                        cache[n] = potential_energy(
                             st.pos[a:a + n], m[:n],
                             hs[:n] if isinstance(hs, np.ndarray) else hs, method=method)
                     eg[i] = cache[n]

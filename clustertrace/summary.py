@@ -1,9 +1,8 @@
 """Plain-text summaries of snapshots and series (used by ``clustertrace info``)."""
 from __future__ import annotations
 
-import numpy as np
 
-from .snapshot import Snapshot, SnapshotSeries
+from .core.snapshot import Snapshot, SnapshotSeries
 
 
 def describe_snapshot(snap: Snapshot) -> str:

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.distance import cdist
 
-from . import units as cu
+from .core import units as cu
 
 __all__ = ["SinkSet", "plummer_sphere", "uniform_field", "filament", "clumpy_population",
            "plummer_potential", "nbody_leapfrog", "concat"]
@@ -90,7 +90,7 @@ def plummer_potential(r, mass, a):
     Returns
     -------
     ndarray
-        Potential [(pc/Myr)^2]; multiply by `clustertrace.units.POTENTIAL_CGS`
+        Potential [(pc/Myr)^2]; multiply by `clustertrace.core.units.POTENTIAL_CGS`
         for cm^2 s^-2.
     """
     return -cu.G * mass / np.sqrt(np.asarray(r, float) ** 2 + a * a)

@@ -39,8 +39,8 @@ a_r,i = a_tid,i . (x_i - x_com) / |x_i - x_com|: positive = expansive (pointing
 away from the centre, on the axis towards an external mass), negative =
 compressive (at 90 degrees to it).
 
-Gravity goes through one helper, `system_gravity`, which calls
-`refsolver.direct_gravity` (exact) or `refsolver.tree_gravity` (octree).
+Gravity goes through `clustertrace.gravity.system_gravity`, the analysis's
+one door to the solver's direct summation and octree.
 """
 from __future__ import annotations
 
@@ -50,11 +50,12 @@ import numpy as np
 import pandas as pd
 import astropy.units as u
 
-from . import units as cu
+from .core import units as cu
+from .gravity import system_gravity
 from .properties import centre_of_mass
 
 __all__ = ["TidalForces", "TidalTable", "REFERENCES", "external_sources",
-           "system_gravity", "tidal_forces", "tidal_table"]
+           "system_arrays", "tidal_forces", "tidal_table"]
 
 #: Readings of the "mean pull" subtracted from the external pull.
 REFERENCES = ("com", "mean", "force")
@@ -63,96 +64,24 @@ _ACC_UNIT = "pc Myr-2"
 
 
 # --------------------------------------------------------------------------
-# gravity helper (the one place that calls the solver)
-# --------------------------------------------------------------------------
-def system_gravity(source_pos, source_mass, source_softening=0.0, *, targets=None,
-                   target_softening=None, G=cu.G, method="direct"):
-    """Potential and acceleration of softened masses, exact or by tree.
-
-    Parameters
-    ----------
-    source_pos : (N, 3) ndarray
-        Source positions [pc].
-    source_mass : (N,) ndarray
-        Source masses [Msun].
-    source_softening : float or (N,) ndarray
-        Cubic-spline smoothing length of each source [pc] (0 = point mass).
-    targets : (M, 3) ndarray, optional
-        Evaluation points [pc]; default the sources, each skipping itself.
-    target_softening : float or (M,) ndarray, optional
-        Smoothing length of each target [pc].
-    G : float
-        Gravitational constant [pc^3 Msun^-1 Myr^-2].
-    method : {"direct", "tree"}
-        ``"direct"``: `refsolver.direct_gravity` (exact C summation);
-        ``"tree"``: `refsolver.tree_gravity` (octree, default opening angle).
-
-    Returns
-    -------
-    phi : (M,) ndarray
-        Potential [(pc/Myr)^2] (negative).
-    acc : (M, 3) ndarray
-        Acceleration [pc Myr^-2].
-    """
-    import refsolver
-
-    src = np.asarray(source_pos, float).reshape(-1, 3)
-    nt = src.shape[0] if targets is None else np.asarray(targets).reshape(-1, 3).shape[0]
-    if src.shape[0] == 0 or nt == 0:
-        return np.zeros(nt), np.zeros((nt, 3))
-    if method == "direct":
-        return refsolver.direct_gravity(src, source_mass, source_softening,
-                                        targets=targets, target_softening=target_softening,
-                                        G=G)
-    if method == "tree":
-        return refsolver.tree_gravity(src, source_mass, source_softening,
-                                      targets=targets, target_softening=target_softening,
-                                      G=G, method="tree")
-    raise ValueError(f"method must be 'direct' or 'tree', not {method!r}")
-
-
-# --------------------------------------------------------------------------
 # input handling
 # --------------------------------------------------------------------------
-def _pos(x, name):
-    a = np.asarray(cu.to_code(x, u.pc, name=name), float)
-    if a.size == 0:
-        return a.reshape(0, 3)
-    if a.ndim != 2 or a.shape[1] != 3:
-        raise ValueError(f"{name}: expected shape (N, 3), got {a.shape}")
-    return a
-
-
-def _mass(m, n, name):
-    a = np.asarray(cu.to_code(m, u.Msun, name=name), float).reshape(-1)
-    if a.shape != (n,):
-        a = np.broadcast_to(a, (n,)).astype(float) if a.size == 1 else a
-    if a.shape != (n,):
-        raise ValueError(f"{name}: expected {n} values, got {a.shape}")
-    return a
-
-
-def _soft(h, n, name):
-    if h is None:
-        return np.zeros(n)
-    a = np.asarray(cu.to_code(h, u.pc, name=name), float)
-    return np.broadcast_to(a, (n,)).astype(float)
-
-
-def _system(member_pos, member_mass, softening, external_pos, external_mass,
-            external_softening):
+def system_arrays(member_pos, member_mass, softening, external_pos, external_mass,
+                  external_softening):
     """Checked code-unit arrays of a system and its external sources.
 
     Returns ``(mp, mm, mh, ep, em, eh)``: member positions [pc], masses
     [Msun] and softenings [pc], then the same for the external sources.
     """
-    mp = _pos(member_pos, "member_pos")
+    mp = cu.positions(member_pos, "member_pos")
     n = mp.shape[0]
-    ep = _pos(external_pos, "external_pos")
+    ep = cu.positions(external_pos, "external_pos")
     ne = ep.shape[0]
-    return (mp, _mass(member_mass, n, "member_mass"), _soft(softening, n, "softening"),
-            ep, _mass(external_mass, ne, "external_mass"),
-            _soft(external_softening, ne, "external_softening"))
+    return (mp, cu.per_particle(member_mass, n, cu.MASS, "member_mass"),
+            cu.per_particle(softening, n, cu.LENGTH, "softening", default=0.0),
+            ep, cu.per_particle(external_mass, ne, cu.MASS, "external_mass"),
+            cu.per_particle(external_softening, ne, cu.LENGTH, "external_softening",
+                            default=0.0))
 
 
 def external_sources(sink_pos, sink_mass, members, *, sink_softening=0.0,
@@ -181,9 +110,9 @@ def external_sources(sink_pos, sink_mass, members, *, sink_softening=0.0,
     softening : (K,) ndarray [pc]
         The non-member sinks, followed by the gas if given.
     """
-    sp = _pos(sink_pos, "sink_pos")
-    sm = _mass(sink_mass, sp.shape[0], "sink_mass")
-    sh = _soft(sink_softening, sp.shape[0], "sink_softening")
+    sp = cu.positions(sink_pos, "sink_pos")
+    sm = cu.per_particle(sink_mass, sp.shape[0], cu.MASS, "sink_mass")
+    sh = cu.per_particle(sink_softening, sp.shape[0], cu.LENGTH, "sink_softening", default=0.0)
     sel = np.asarray(members)
     if sel.dtype != bool:
         mask = np.zeros(sp.shape[0], bool)
@@ -192,10 +121,10 @@ def external_sources(sink_pos, sink_mass, members, *, sink_softening=0.0,
     keep = ~sel
     pos, mass, soft = [sp[keep]], [sm[keep]], [sh[keep]]
     if gas_pos is not None:
-        gp = _pos(gas_pos, "gas_pos")
+        gp = cu.positions(gas_pos, "gas_pos")
         pos.append(gp)
-        mass.append(_mass(gas_mass, gp.shape[0], "gas_mass"))
-        soft.append(_soft(gas_softening, gp.shape[0], "gas_softening"))
+        mass.append(cu.per_particle(gas_mass, gp.shape[0], cu.MASS, "gas_mass"))
+        soft.append(cu.per_particle(gas_softening, gp.shape[0], cu.LENGTH, "gas_softening", default=0.0))
     return np.concatenate(pos), np.concatenate(mass), np.concatenate(soft)
 
 
@@ -303,15 +232,16 @@ def tidal_forces(member_pos, member_mass, external_pos, external_mass, *,
     G : float
         Gravitational constant [pc^3 Msun^-1 Myr^-2].
     method : {"direct", "tree"}
-        Gravity solver (`system_gravity`).
+        Gravity solver (`clustertrace.gravity.system_gravity`).
 
     Returns
     -------
     TidalForces
         Accelerations in pc Myr^-2; see its attributes.
     """
-    mp, mm, mh, ep, em, eh = _system(member_pos, member_mass, softening, external_pos,
-                                     external_mass, external_softening)
+    mp, mm, mh, ep, em, eh = system_arrays(
+        member_pos, member_mass, softening, external_pos, external_mass,
+        external_softening)
     n = mp.shape[0]
     if radius is not None:
         radius = cu.to_code(radius, u.pc, name="radius")
@@ -381,7 +311,7 @@ def tidal_table(member_pos, member_mass, external_pos, external_mass, *, ids=Non
     """
     tf = tidal_forces(member_pos, member_mass, external_pos, external_mass, **kwargs)
     n = tf.tidal.shape[0]
-    mm = _mass(member_mass, n, "member_mass")
+    mm = cu.per_particle(member_mass, n, cu.MASS, "member_mass")
     ids = np.arange(n) if ids is None else np.asarray(ids)
     df = pd.DataFrame({
         "id": ids,

@@ -28,8 +28,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from . import units as cu
-from .history import _release
+from .core import units as cu
 from .reservoirs import reservoir_state
 
 __all__ = ["t_clump", "t_core", "t_flow", "t_depl", "timescale_table",
@@ -233,15 +232,15 @@ def density_mass_table(snap, history, times=(0.5, 1.0, 2.0, 5.0), bins=None, *,
     t = snap.time
     # one column at a time, each released once used: a few N-arrays at most
     sid, tac = history.lookup(np.asarray(snap.gas["id"], dtype=np.int64))
-    _release(snap.gas, "id")
+    snap.gas.release("id")
     later = (sid >= 0) & (tac > t)
     del sid
     n = cu.number_density_cgs(snap.gas["rho"], mu)
-    _release(snap.gas, "rho")
+    snap.gas.release("rho")
     b = np.searchsorted(bins, n, side="right") - 1
     del n
     m = snap.gas["mass"]
-    _release(snap.gas)
+    snap.gas.release()
     inside = (b >= 0) & (b < len(bins) - 1)
     nb = len(bins) - 1
     mid = np.sqrt(bins[:-1] * bins[1:])

@@ -51,7 +51,7 @@ import numpy as np
 import pandas as pd
 
 from .finder import find_clusters
-from .snapshot import Snapshot
+from .core.snapshot import Snapshot
 
 __all__ = ["trace", "trace_labels", "TraceResult", "EVENT_KINDS", "THESIS_EVENT_KINDS",
            "DEFAULT_GAP"]

@@ -14,7 +14,6 @@ from __future__ import annotations
 import os
 
 import numpy as np
-import pandas as pd
 from matplotlib.patches import Circle
 
 from clustertrace.associations import chosen_system

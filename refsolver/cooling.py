@@ -2,7 +2,7 @@
 Vazquez-Semadeni et al. (2007): thesis section 3.3, eqs. 3.4-3.8.
 
 The C core (``csrc/cooling/koyama_inutsuka.c``) works in cgs and converts the
-particle arrays with the factors of `clustertrace.units`, so everything here is
+particle arrays with the factors of `clustertrace.core.units`, so everything here is
 in clustertrace code units unless a name says otherwise:
 
 =================  =====================================  ==================
@@ -25,7 +25,7 @@ import astropy.constants as const
 import astropy.units as u
 import numpy as np
 
-from clustertrace import units as cu
+from clustertrace.core import units as cu
 
 from ._lib import as_f64, check, dptr, ffi, lib
 
@@ -83,7 +83,7 @@ class KoyamaInutsukaCooling:
 
     Notes
     -----
-    m_H is `clustertrace.units.M_H_CGS` (the proton mass), k_B astropy's CODATA
+    m_H is `clustertrace.core.units.M_H_CGS` (the proton mass), k_B astropy's CODATA
     value.  The table is a C object owned by this instance (freed by cffi's
     garbage-collection hook); it is read-only, so one instance can serve
     any number of threads.

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import astropy.units as u
 import numpy as np
 
-from clustertrace import units as cu
+from clustertrace.core import units as cu
 
 from ._lib import as_f64, check, dptr, ffi, lib
 
@@ -103,7 +103,7 @@ class GalacticPotential:
     frame_t0 : Quantity [time] or float [Myr]
     G : float
         Gravitational constant [pc^3 Msun^-1 Myr^-2]; default
-        `clustertrace.units.G`.
+        `clustertrace.core.units.G`.
     """
 
     disc: bool = True
@@ -182,7 +182,7 @@ class GalacticPotential:
         Returns
         -------
         phi : (N,) ndarray
-            Potential [(pc/Myr)^2] (multiply by `clustertrace.units.POTENTIAL_CGS`
+            Potential [(pc/Myr)^2] (multiply by `clustertrace.core.units.POTENTIAL_CGS`
             for cm^2 s^-2).
         acc : (N, 3) ndarray
             Acceleration -grad phi [pc Myr^-2].

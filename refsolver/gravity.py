@@ -37,7 +37,7 @@ def direct_gravity(positions, masses, softening=None, *, targets=None,
         targets are the sources, else 0.
     G : float
         Gravitational constant in the units of the inputs (e.g.
-        `clustertrace.units.G` for pc, Msun, Myr).
+        `clustertrace.core.units.G` for pc, Msun, Myr).
     self_index : (M,) array_like of int, optional
         For explicit targets, the source index each target is (its own term is
         skipped), or -1.
@@ -107,7 +107,7 @@ def tree_gravity(positions, masses, softening=None, *, targets=None,
         relative force error below 1e-2 on uniform and Plummer spheres.
     G : float
         Gravitational constant in the units of the inputs (e.g.
-        `clustertrace.units.G` for pc, Msun, Myr).
+        `clustertrace.core.units.G` for pc, Msun, Myr).
     method : {"tree", "direct"}
         ``"direct"`` sums all pairs exactly (`direct_gravity`).
     self_index : (M,) array_like of int, optional
@@ -191,7 +191,7 @@ def softening_zeta(tree, positions, masses, h, rho, active=None):
     if idx is not None and idx.size == 0:
         return np.zeros(0)
     out = np.zeros(n)
-    check("rs_grav_zeta", lib.rs_grav_zeta(tree._ptr, 0 if idx is None else idx.size,
+    check("rs_grav_zeta", lib.rs_grav_zeta(tree.handle, 0 if idx is None else idx.size,
                                            lptr(idx), dptr(h), dptr(rho), dptr(out)))
     return out if idx is None else out[idx]
 

@@ -119,7 +119,7 @@ def sph_forces(tree_or_positions, masses, vel, h, rho, omega, pressure, cs, *,
         tree = Tree(pos, m, hh)
     acc, dudt, vsig, divv = np.zeros((n, 3)), np.zeros(n), np.zeros(n), np.zeros(n)
     check("rs_sph_forces",
-          lib.rs_sph_forces(tree._ptr, 0 if idx is None else idx.size, lptr(idx), dptr(v),
+          lib.rs_sph_forces(tree.handle, 0 if idx is None else idx.size, lptr(idx), dptr(v),
                             dptr(hh), *(dptr(a) for a in arrs),
                             dptr(ag), float(alpha), float(beta),
                             float(beta_sig), dptr(acc), dptr(dudt), dptr(vsig), dptr(divv)))

@@ -50,7 +50,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from clustertrace.errors import ClustertraceError
+from clustertrace.core.errors import ClustertraceError
 
 from .params import ParameterError, SimParams
 from .state import Derivs, State

@@ -17,8 +17,8 @@ try:  # Python >= 3.11
 except ModuleNotFoundError:  # pragma: no cover
     import tomli as tomllib
 
-from clustertrace.errors import ClustertraceError
-from clustertrace.units import G as G_CODE
+from clustertrace.core.errors import ClustertraceError
+from clustertrace.core.units import G as G_CODE
 
 
 class ParameterError(ClustertraceError, ValueError):

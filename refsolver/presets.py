@@ -5,7 +5,7 @@ The sink creation density of the thesis run is the density of 70 particles
 of 0.156 Msun spread uniformly within the outer accretion radius,
 rho_crit = 70 m / (4/3 pi r_out^3) (thesis 5.1.2).  Number densities quoted
 in cm^-3 count one hydrogen mass per particle, n = rho / m_H (the convention
-that reproduces the thesis numbers; `clustertrace.units.number_density_cgs`).
+that reproduces the thesis numbers; `clustertrace.core.units.number_density_cgs`).
 
 Measured (tests/test_presets.py): within r_out = 0.25 pc,
 rho = 166.85 Msun pc^-3 = 1.129e-20 g cm^-3, n = 6.75e3 cm^-3 (thesis:
@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from clustertrace import units as cu
+from clustertrace.core import units as cu
 
 from .params import SimParams
 

@@ -4,7 +4,7 @@ the analytic numbers their validation needs (issue #4).
 ``make_problem(name, n, seed, **options)`` returns a `Problem`: a `State` at
 t = 0, the `SimParams` suited to the problem and an ``info`` dictionary of
 reference values.  Everything is in clustertrace code units (pc, Msun, Myr,
-G = `clustertrace.units.G`); the dimensionless textbook problems are scaled
+G = `clustertrace.core.units.G`); the dimensionless textbook problems are scaled
 as stated in each builder and in ``info["scaling"]`` (docs/problems.md).
 
 =========  ==============================================================
@@ -48,7 +48,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.stats import qmc
 
-from clustertrace.errors import ClustertraceError
+from clustertrace.core.errors import ClustertraceError
 
 from .kernel import kernel_w
 from .params import SimParams
@@ -530,7 +530,7 @@ def _gravity_scaling(M, R, G):
             "specific_energy": G * M / R, "energy": G * M * M / R,
             "density": M / R ** 3, "G": G,
             "note": f"lengths in units of R = {R:g} pc, masses of M = {M:g} Msun, "
-                    "times of sqrt(R^3 / (G M)), G = clustertrace.units.G"}
+                    "times of sqrt(R^3 / (G M)), G = clustertrace.core.units.G"}
 
 
 _CODE_SCALING = {"length": 1.0, "mass": 1.0, "time": 1.0, "velocity": 1.0,

@@ -21,9 +21,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from clustertrace.errors import ClustertraceError, SnapshotError
+from clustertrace.core.errors import ClustertraceError, SnapshotError
 from clustertrace.io.ctformat import read_snapshot, write_snapshot
-from clustertrace.snapshot import (ACCRETION_COLUMNS, CREATION_COLUMNS, MEMBER_COLUMNS,
+from clustertrace.core.snapshot import (ACCRETION_COLUMNS, CREATION_COLUMNS, MEMBER_COLUMNS,
                                    EventLog, Snapshot)
 
 from .integrator import Integrator

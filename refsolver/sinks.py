@@ -26,8 +26,8 @@ after each completed smallest-bin substep.  In one call it
 
 `sink_timestep_limit` gives the timestep limits of gas near sinks and of
 sinks.  `SinkEventRecorder` collects the records into a
-`clustertrace.snapshot.EventLog`.  Units: clustertrace code units (pc, Msun,
-Myr, G = `clustertrace.units.G`).  See docs/sinks.md.
+`clustertrace.core.snapshot.EventLog`.  Units: clustertrace code units (pc, Msun,
+Myr, G = `clustertrace.core.units.G`).  See docs/sinks.md.
 """
 from __future__ import annotations
 
@@ -38,8 +38,8 @@ import numpy as np
 import pandas as pd
 from scipy.spatial import cKDTree
 
-from clustertrace import units as cu
-from clustertrace.snapshot import (ACCRETION_COLUMNS, CREATION_COLUMNS, MEMBER_COLUMNS,
+from clustertrace.core import units as cu
+from clustertrace.core.snapshot import (ACCRETION_COLUMNS, CREATION_COLUMNS, MEMBER_COLUMNS,
                                    EventLog)
 
 from .gravity import direct_gravity
@@ -322,7 +322,7 @@ class SinkModule:
     record : callable, optional
         ``record(kind, **fields)``, called once per call with accretions
         (``kind="accretion"``, arrays named as
-        `clustertrace.snapshot.ACCRETION_COLUMNS`) and once per new sink
+        `clustertrace.core.snapshot.ACCRETION_COLUMNS`) and once per new sink
         (``kind="creation"``: ``sink_id``, ``protosink_id``, ``time``,
         ``n_members``, ``member_ids`` and the sink's ``mass``, ``pos``,
         ``vel``, ``spin``).  See `SinkEventRecorder`.

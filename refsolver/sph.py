@@ -92,7 +92,7 @@ def sph_density(positions, masses, h_guess=None, *, hfact=HFACT, tol=1e-6, maxit
     rho, h, omega = np.zeros(n), np.zeros(n), np.zeros(n)
     nn = np.zeros(n, dtype=np.int64)
     zeta = np.zeros(n) if with_zeta else None
-    st = lib.rs_sph_density(tree._ptr, 0 if idx is None else idx.size, lptr(idx), dptr(hg),
+    st = lib.rs_sph_density(tree.handle, 0 if idx is None else idx.size, lptr(idx), dptr(hg),
                             float(hfact), float(tol), int(maxiter),
                             dptr(rho), dptr(h), dptr(omega), lptr(nn), dptr(zeta))
     if st == _ENOCONV:

@@ -53,7 +53,7 @@ import astropy.units as u
 import numpy as np
 from scipy import ndimage
 
-from clustertrace import units as cu
+from clustertrace.core import units as cu
 
 from .cooling import KoyamaInutsukaCooling
 from .extpot import GalacticPotential

@@ -4,7 +4,7 @@ These two containers are the contract between the physics
 (`refsolver.physics`: density, equation of state, forces, gravity), the time
 integrator (`refsolver.integrator`), the sink module (`refsolver.sinks`) and
 the snapshot writer (`refsolver.simulation`).  All values are in clustertrace
-code units: pc, Msun, Myr (G = `clustertrace.units.G`), specific internal
+code units: pc, Msun, Myr (G = `clustertrace.core.units.G`), specific internal
 energy in pc^2 Myr^-2.
 
 Gas arrays have length N (live gas only: accreted gas is removed and logged),

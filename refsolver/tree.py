@@ -53,6 +53,12 @@ class Tree:
         self._h = h
 
     @property
+    def handle(self):
+        """The C ``rs_tree *`` (owned by this object) for the solver's calls
+        into the C library (`refsolver.sph`, `hydro`, `gravity`)."""
+        return self._ptr
+
+    @property
     def nnodes(self) -> int:
         """Number of tree nodes."""
         return int(lib.rs_tree_nnodes(self._ptr))

@@ -33,7 +33,7 @@ import numpy as np
 import pandas as pd
 
 from clustertrace import synthetic as sy
-from clustertrace.snapshot import Snapshot
+from clustertrace.core.snapshot import Snapshot
 
 T_END = 6.0
 DT_OUT = 0.1

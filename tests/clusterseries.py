@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 
 from clustertrace.io.ctformat import write_snapshot
-from clustertrace.snapshot import ACCRETION_COLUMNS, EventLog, Snapshot
+from clustertrace.core.snapshot import ACCRETION_COLUMNS, EventLog, Snapshot
 
 CENTRES = np.array([[-2.5, 0.0, 0.0], [2.5, 0.0, 0.0], [0.0, 10.0, 0.0]])
 VELOCITIES = np.array([[5.0, 0.0, 0.0], [-5.0, 0.0, 0.0], [0.0, 0.0, 0.0]])  # pc/Myr

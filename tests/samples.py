@@ -1,7 +1,7 @@
 """Analytic particle samples for the chapter 5-6 analysis tests (seeded, numpy only)."""
 import numpy as np
 
-from clustertrace import units as cu
+from clustertrace.core import units as cu
 
 
 def unit_vectors(rng, n):

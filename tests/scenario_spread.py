@@ -44,7 +44,7 @@ ENV_VARIANTS = {
 
 
 def _einsum_accelerations(pos, mass, soft2):
-    from clustertrace import units as cu
+    from clustertrace.core import units as cu
     d2 = ((pos[None, :, :] - pos[:, None, :]) ** 2).sum(-1) + soft2
     np.fill_diagonal(d2, np.inf)
     w = mass[None, :] / (d2 * np.sqrt(d2))

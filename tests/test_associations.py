@@ -44,7 +44,7 @@ one snapshot is flagged.  Every verdict test runs on two realisations
 import numpy as np
 import pytest
 
-from clustertrace import units as cu
+from clustertrace.core import units as cu
 from clustertrace.associations import (DetectorParameters, detect_associations,
                                        longest_time_above, running_median,
                                        snapshot_weights, time_above)

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from clustertrace import units as cu
+from clustertrace.core import units as cu
 from refsolver._lib import RefsolverError
 from refsolver.cooling import (HEATING_KI02, T_EXP_KI02, T_EXP_THESIS,
                                KoyamaInutsukaCooling)

@@ -15,7 +15,7 @@ from clustertrace.diagnostics import (MEMBER_UNITS, SYSTEM_UNITS, density_inside
                                       system_diagnostics, system_map_table, traced_systems)
 from clustertrace.energies import system_energetics
 from clustertrace.properties import half_mass_radius, local_density
-from clustertrace.snapshot import Snapshot
+from clustertrace.core.snapshot import Snapshot
 from clustertrace.tidal import tidal_table
 from clustertrace.tracing import trace_labels
 

@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 import astropy.units as u
 
-from clustertrace import units as cu
+from clustertrace.core import units as cu
 from clustertrace import energies as en
-from clustertrace.tidal import system_gravity, tidal_forces
+from clustertrace.gravity import system_gravity
+from clustertrace.tidal import tidal_forces
 
 from plummer_samples import half_mass_radius, plummer
 

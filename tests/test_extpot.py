@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from clustertrace import units as cu
+from clustertrace.core import units as cu
 from refsolver._lib import RefsolverError
 from refsolver.extpot import RHO0_SPHNG, V0_SPHNG, GalacticPotential
 

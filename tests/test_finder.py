@@ -10,14 +10,14 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from clustertrace import synthetic as sy
-from clustertrace import units as cu
+from clustertrace.core import units as cu
 from clustertrace.finder import (FinderParameters, _potential_walk, apply_cuts,
                                  find_clusters, find_clusters_snapshot, is_bound,
                                  reference_walk)
 from clustertrace.potentials import (enclosed_potential, local_potential,
                                      local_potential_naive, potential_change_data,
                                      potential_change_scatter)
-from clustertrace.snapshot import Snapshot
+from clustertrace.core.snapshot import Snapshot
 
 PHI_BG = cu.potential_from_cgs(-1e11)      # thesis threshold in code units, -10.46
 

@@ -20,7 +20,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.distance import pdist
 
 from clustertrace import synthetic as sy
-from clustertrace import units as cu
+from clustertrace.core import units as cu
 from clustertrace.finder import (FinderParameters, _Clusters, _pair_energy, _potential_walk,
                                  find_clusters, reference_walk)
 from clustertrace.potentials import (local_potential, local_potential_naive,

@@ -3,9 +3,9 @@ import astropy.units as u
 import numpy as np
 import pytest
 
-from clustertrace.errors import SnapshotError
+from clustertrace.core.errors import SnapshotError
 from clustertrace.io.gizmo_logs import read_bhswallow
-from clustertrace.snapshot import ACCRETION_COLUMNS
+from clustertrace.core.snapshot import ACCRETION_COLUMNS
 
 # STARFORGE code units: pc, Msun, m/s (time unit pc / (m/s) = 0.9778 Myr)
 SF = {"length": 1 * u.pc, "mass": 1 * u.Msun, "velocity": 1 * u.m / u.s}

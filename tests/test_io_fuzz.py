@@ -13,7 +13,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 import clustertrace as ct
-from clustertrace.errors import SnapshotError
+from clustertrace.core.errors import SnapshotError
 from clustertrace.io import detect_format
 
 from conftest import SHARED_DATA, TEST_DATA

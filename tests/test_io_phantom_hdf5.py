@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import clustertrace as ct
-from clustertrace.errors import SnapshotError
+from clustertrace.core.errors import SnapshotError
 from clustertrace.io import detect_format
 from clustertrace.io.phantom_hdf5 import read_phantom_hdf5
 

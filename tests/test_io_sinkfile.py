@@ -6,7 +6,7 @@ import astropy.units as u
 import numpy as np
 import pytest
 
-from clustertrace.errors import SnapshotError
+from clustertrace.core.errors import SnapshotError
 from clustertrace.io.phantom_sinkfile import interpolate_tracks, read_phantom_sinkfile
 
 from conftest import SHARED_DATA

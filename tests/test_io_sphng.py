@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 import clustertrace as ct
-from clustertrace.errors import FormatError, SnapshotError
+from clustertrace.core.errors import FormatError, SnapshotError
 from clustertrace.io import detect_format
 from clustertrace.io.sphng import read_sphng
 

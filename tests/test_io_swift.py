@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import clustertrace as ct
-from clustertrace.errors import SnapshotError
+from clustertrace.core.errors import SnapshotError
 from clustertrace.io import detect_format
 
 from dumpbuilders import MSUN_G, MYR_S, PC_CM

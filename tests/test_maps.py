@@ -6,7 +6,7 @@ from scipy.integrate import quad
 
 from clustertrace import maps
 from clustertrace.history import AccretionHistory
-from clustertrace.snapshot import Snapshot
+from clustertrace.core.snapshot import Snapshot
 
 
 def _w(q):

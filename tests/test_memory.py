@@ -77,9 +77,10 @@ import pandas as pd  # noqa: E402
 
 import clustertrace as ct  # noqa: E402
 from clustertrace import maps  # noqa: E402
-from clustertrace.errors import SnapshotError  # noqa: E402
-from clustertrace.history import AccretionHistory, _rows_of  # noqa: E402
-from clustertrace.snapshot import ParticleSet  # noqa: E402
+from clustertrace.core.errors import SnapshotError  # noqa: E402
+from clustertrace.history import AccretionHistory  # noqa: E402
+from clustertrace.ids import rows_of  # noqa: E402
+from clustertrace.core.snapshot import ParticleSet  # noqa: E402
 from workflows import tables as tb  # noqa: E402
 from workflows.series_view import SeriesView, view_snapshot  # noqa: E402
 
@@ -96,9 +97,9 @@ def test_rows_of_is_isin():
     ids = rng.permutation(np.arange(-50, 200_000))
     for wanted in (rng.choice(ids, 3000), ids[:0], np.array([10**15, 7, 7, -50]),
                    np.arange(-10, 10)):
-        got = _rows_of(ids, wanted, block=4096)
+        got = rows_of(ids, wanted, block=4096)
         assert np.array_equal(got, np.flatnonzero(np.isin(ids, wanted)))
-    assert len(_rows_of(ids[:0], [1, 2])) == 0
+    assert len(rows_of(ids[:0], [1, 2])) == 0
 
 
 def test_id_check_without_sort():

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import clustertrace as ct
+import clustertrace.core.snapshot  # noqa: F401  (ct.core.snapshot below)
 from clustertrace.io import detect_format, formats
 from clustertrace.io.registry import claims_first
 from clustertrace.summary import describe_series
@@ -307,7 +308,7 @@ def test_info_prints_what_it_printed(many, tmp_path, capsys):
             snap = ct.open_snapshot(p)
             t0 = many["ours"][2][k - 1] if k else -np.inf
             ev = ct.EventLog(t_start=t0, t_end=snap.time,
-                             accretion=pd.DataFrame({c: [] for c in ct.snapshot.ACCRETION_COLUMNS}))
+                             accretion=pd.DataFrame({c: [] for c in ct.core.snapshot.ACCRETION_COLUMNS}))
             ct.write_snapshot(dst, snap, events=ev)
     gizmo = tmp_path / "gizmo"
     gizmo.mkdir()

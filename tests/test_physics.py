@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import refsolver
-from clustertrace.units import G
+from clustertrace.core.units import G
 from refsolver.extpot import GalacticPotential
 from refsolver.params import ParameterError, SimParams
 from refsolver.physics import STORED, Physics

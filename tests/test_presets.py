@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from clustertrace import units as cu
+from clustertrace.core import units as cu
 from refsolver.cooling import T_EXP_KI02, KoyamaInutsukaCooling
 from refsolver.params import SimParams
 from refsolver.presets import (hfact_for_neighbours, jeans_mass, thesis_jeans_ratio,

@@ -6,9 +6,9 @@ import astropy.constants as const
 import astropy.units as u
 
 from clustertrace import properties as pr
-from clustertrace import units as cu
+from clustertrace.core import units as cu
 from clustertrace.history import AccretionHistory
-from clustertrace.snapshot import Snapshot
+from clustertrace.core.snapshot import Snapshot
 from samples import (ellipsoid, plummer, plummer_hmr, plummer_slope_fit,
                      uniform_sphere)
 

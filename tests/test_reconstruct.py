@@ -7,7 +7,7 @@ import pytest
 
 import clustertrace as ct
 from clustertrace import Snapshot
-from clustertrace.errors import SnapshotError
+from clustertrace.core.errors import SnapshotError
 from clustertrace.reconstruct import (SinkTracks, accuracy, match_sinks, reconstruct,
                                      validate_reconstruction)
 
@@ -203,7 +203,7 @@ def test_phantom_run_full_with_sink_file(cluster):
 def test_rule_picks_the_most_bound_sink_or_the_one_inside_r_in():
     """`_rule_choice` on one sample: outside r_in the most bound sink within
     r_acc (if bound, with j^2 < G M r_acc); inside r_in of a sink, that one."""
-    from clustertrace import units as cu
+    from clustertrace.core import units as cu
     from clustertrace.reconstruct import _rule_choice
     spos = np.array([[[-0.01, 0, 0]], [[0.01, 0, 0]]])           # (nB=2, K=1, 3)
     svel = np.zeros((2, 1, 3))
@@ -225,7 +225,7 @@ def test_rule_picks_the_most_bound_sink_or_the_one_inside_r_in():
 def _kepler_case(rp=0.01, r0=0.1, M=10.0, racc=0.02):
     """A sink at rest; a gas particle at apocentre r0 moving tangentially on an
     orbit of pericentre rp < racc, accreted (vanished) before the next snapshot."""
-    from clustertrace import units as cu
+    from clustertrace.core import units as cu
     vt = np.sqrt(2 * cu.G * M * rp / (r0 * (r0 + rp)))
     a = 0.5 * (r0 + rp)
     t_peri = np.pi * np.sqrt(a**3 / (cu.G * M))

@@ -5,9 +5,10 @@ import pytest
 
 from clustertrace import open_series
 from clustertrace import reservoirs as rv
-from clustertrace import units as cu
+from clustertrace.core import units as cu
+from clustertrace.gravity import potential_energy
 from clustertrace.history import AccretionHistory
-from clustertrace.snapshot import Snapshot
+from clustertrace.core.snapshot import Snapshot
 from samples import plummer
 from workflows.toyseries import write_toy_series
 
@@ -79,8 +80,8 @@ def test_tree_energy_agrees_with_direct(rng, n):
     p, _ = plummer(rng, n, a=0.5)
     m = rng.uniform(0.5, 1.5, n)
     h = rng.uniform(0.01, 0.05, n)
-    ed = rv._potential_energy(p, m, h, method="direct")
-    et = rv._potential_energy(p, m, h, method="tree")
+    ed = potential_energy(p, m, h, method="direct")
+    et = potential_energy(p, m, h, method="tree")
     assert et == pytest.approx(ed, rel=2e-5)       # measured 2e-6 - 5e-6 at theta 0.5
 
 

@@ -3,7 +3,7 @@ and conservation."""
 import numpy as np
 import pytest
 
-from clustertrace import units as cu
+from clustertrace.core import units as cu
 from refsolver import direct_gravity, sph_density
 from refsolver.params import ParameterError, SimParams, SinkParams
 from refsolver.sinks import (SinkEventRecorder, SinkModule, acceleration_divergence,

@@ -9,7 +9,7 @@ import astropy.units as u
 
 import clustertrace as ct
 from clustertrace.io.ctformat import write_snapshot
-from clustertrace.snapshot import ACCRETION_COLUMNS
+from clustertrace.core.snapshot import ACCRETION_COLUMNS
 
 
 def make_snapshot(rng, t=1.25, n=50, ns=4):

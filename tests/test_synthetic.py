@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from clustertrace import synthetic as sy
-from clustertrace import units as cu
+from clustertrace.core import units as cu
 from clustertrace.finder import is_bound
 
 

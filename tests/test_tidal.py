@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 import astropy.units as u
 
-from clustertrace import units as cu
-from clustertrace.tidal import (external_sources, tidal_forces, tidal_table,
-                                system_gravity)
+from clustertrace.core import units as cu
+from clustertrace.gravity import system_gravity
+from clustertrace.tidal import external_sources, tidal_forces, tidal_table
 
 from plummer_samples import plummer
 

@@ -6,9 +6,9 @@ import astropy.constants as const
 import astropy.units as u
 
 from clustertrace import timescales as ts
-from clustertrace import units as cu
+from clustertrace.core import units as cu
 from clustertrace.history import AccretionHistory
-from clustertrace.snapshot import Snapshot
+from clustertrace.core.snapshot import Snapshot
 
 
 def test_t_clump_at_known_density():

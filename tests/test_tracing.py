@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from clustertrace import synthetic as sy
-from clustertrace.snapshot import Snapshot
+from clustertrace.core.snapshot import Snapshot
 from clustertrace.tracing import EVENT_KINDS, THESIS_EVENT_KINDS, trace
 
 DT_OUT = 0.05   # Myr between snapshots, as in the thesis

@@ -15,7 +15,7 @@ import pytest
 
 from clustertrace import open_series
 from clustertrace import synthetic as sy
-from clustertrace.snapshot import Snapshot
+from clustertrace.core.snapshot import Snapshot
 from clustertrace.tracing import BUDGET_COLUMNS, trace
 from conftest import SHARED_DATA
 

@@ -4,7 +4,7 @@ import pytest
 import astropy.constants as const
 import astropy.units as u
 
-from clustertrace import units as cu
+from clustertrace.core import units as cu
 
 
 def test_G_in_code_units():

@@ -16,12 +16,11 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import time
 
 
 def _cmd_info(args):
     from clustertrace import open_series, open_snapshot
-    from clustertrace.snapshot import ParticleSet, Snapshot
+    from clustertrace.core.snapshot import ParticleSet, Snapshot
     from clustertrace.summary import describe_series, describe_snapshot
     path = args.path
     if os.path.isfile(path):
@@ -91,7 +90,7 @@ def build_parser():
 
 def main(argv=None):
     """Entry point of the ``clustertrace`` console command."""
-    from clustertrace.errors import ClustertraceError
+    from clustertrace.core.errors import ClustertraceError
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)

@@ -16,7 +16,7 @@ try:  # Python >= 3.11
 except ModuleNotFoundError:  # pragma: no cover
     import tomli as tomllib
 
-from clustertrace.errors import ClustertraceError
+from clustertrace.core.errors import ClustertraceError
 
 #: Defaults (thesis values, chapter 4).  Units are in the key names' docs.
 DEFAULTS: dict[str, dict] = {

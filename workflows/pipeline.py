@@ -311,7 +311,7 @@ class PipelineResult:
         """The result of the last run into ``out``, from its run record."""
         path = os.path.join(os.fspath(out), RUN_RECORD)
         if not os.path.exists(path):
-            from clustertrace.errors import ClustertraceError
+            from clustertrace.core.errors import ClustertraceError
             raise ClustertraceError(f"{path}: no run record; run `clustertrace trace "
                                     f"SNAPSHOTS --out {out}` first")
         with open(path) as fh:
@@ -486,7 +486,7 @@ class Pipeline:
 
     def _compute_history(self, folder, track_files):
         from clustertrace import AccretionHistory
-        from clustertrace.errors import ClustertraceError
+        from clustertrace.core.errors import ClustertraceError
         hcfg = self.config["history"]
         series = self._open_series()
         mode, reason = hcfg["mode"], ""
@@ -536,7 +536,7 @@ class Pipeline:
         hcfg = self.config["history"]
         tracks, note = None, ""
         if track_files:
-            from clustertrace.errors import ClustertraceError
+            from clustertrace.core.errors import ClustertraceError
             from clustertrace.io.phantom_sinkfile import read_phantom_sinkfile
             try:
                 tracks = read_phantom_sinkfile(track_files)
@@ -688,7 +688,7 @@ class Pipeline:
 
     def stage_potential_change(self, cluster_folders):
         """Fig. 4.1 table from the cached local potentials."""
-        from clustertrace import units as cu
+        from clustertrace.core import units as cu
         from clustertrace.potentials import potential_change_table
 
         def compute(folder):

@@ -29,8 +29,8 @@ from collections.abc import Sequence
 import numpy as np
 import pandas as pd
 
-from clustertrace import units as cu
-from clustertrace.snapshot import ParticleSet, Snapshot
+from clustertrace.core import units as cu
+from clustertrace.core.snapshot import ParticleSet
 
 
 def isothermal_u(snap):
@@ -119,8 +119,7 @@ def view_snapshot(snap, *, sink_ids=None, live_only=True, u_fallback=True):
         sdata["id"] = np.arange(1, len(sinks) + 1, dtype=np.int64)
     sview = ParticleSet("sinks", len(sinks), list(sinks.columns), loader=_MaskedLoader(
         sinks, None), data=sdata, source=sinks.source)
-    return Snapshot(snap.time, gview, sview, units=snap.units, meta=snap.meta,
-                    events=snap._events, path=snap.path, format=snap.format)
+    return snap.with_particles(gas=gview, sinks=sview)
 
 
 class SeriesView(Sequence):

@@ -14,7 +14,7 @@ exact event log of its interval: the answer against which
 reconstruction (issue #6; tests/test_reconstruct_solver.py,
 benchmarks/bench_reconstruction.py).
 
-Code units: pc, Msun, Myr (G = `clustertrace.units.G`).
+Code units: pc, Msun, Myr (G = `clustertrace.core.units.G`).
 """
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ import math
 
 import numpy as np
 
-from clustertrace import units as cu
+from clustertrace.core import units as cu
 
 __all__ = ["turbulent_velocity", "turbulent_sphere", "sink_run_params", "write_sink_series"]
 

@@ -25,15 +25,14 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from clustertrace import units as cu
-from clustertrace.history import _release
+from clustertrace.core import units as cu
 from clustertrace.maps import gas_scatter_table, snapshot_map
 from clustertrace.properties import (accretion_distance_table, centre_of_mass,
                                      density_profile, iso_density_mass,
                                      clump_relation_mass,
                                      iso_potential_mass, lagrangian_radius,
                                      velocity_distance)
-from clustertrace.snapshot import Snapshot
+from clustertrace.core.snapshot import Snapshot
 
 #: One pc/Myr in km/s.
 KMS = float(cu.VELOCITY.to("km/s"))
@@ -534,10 +533,10 @@ def scatter_t0(snap, history, final, members, *, mu, max_points, y_bins=160, n_b
     del sid, tac
     sub = {"id": gid[later]}
     del gid
-    _release(g, "id")
+    g.release("id")
     for c in ("pos", "vel", "mass", "rho"):
         sub[c] = g[c][later]
-    _release(g, "vel")
+    g.release("vel")
     with np.errstate(invalid="ignore", divide="ignore"):
         sc = gas_scatter_table(Snapshot(snap.time, gas=sub, sinks=snap.sinks), history,
                                sink_to_cluster=sink_to_cluster or None,
@@ -551,12 +550,12 @@ def scatter_t0(snap, history, final, members, *, mu, max_points, y_bins=160, n_b
     acc = subsample(acc.reset_index(drop=True), max_points)
     # Fig. 5.3 grey layer over all gas, from the columns themselves
     logn = np.log10(cu.number_density_cgs(np.asarray(g["rho"], float), mu))
-    _release(g, "rho")
+    g.release("rho")
     y = np.asarray(g["pos"][:, 1], float)
     ok = np.isfinite(logn) & np.isfinite(y)
     H, ye, ne = np.histogram2d(y[ok], logn[ok], bins=(y_bins, n_bins),
                                weights=np.asarray(g["mass"], float)[ok])
-    _release(g)
+    g.release()
     iy, ink = np.nonzero(H > 0)
     cities = pd.DataFrame({"y_lo": ye[iy], "y_hi": ye[iy + 1], "logn_lo": ne[ink],
                            "logn_hi": ne[ink + 1], "mass": H[iy, ink]})

@@ -15,7 +15,7 @@ import numpy as np
 import pandas as pd
 
 from clustertrace.io.ctformat import write_snapshot
-from clustertrace.snapshot import (ACCRETION_COLUMNS, EventLog, Snapshot)
+from clustertrace.core.snapshot import (ACCRETION_COLUMNS, EventLog, Snapshot)
 
 
 def write_toy_series(folder, *, n_gas=2000, n_snapshots=6, dt=0.1, seed=42,

@@ -26,9 +26,9 @@ import numpy as np
 import pandas as pd
 import astropy.units as u
 
-from .. import units as cu
-from ..errors import FormatError, SnapshotError
-from ..snapshot import (ACCRETION_COLUMNS, SCHEMAS, EventLog, ParticleSet,
+from ..core import units as cu
+from ..core.errors import FormatError, SnapshotError
+from ..core.snapshot import (ACCRETION_COLUMNS, SCHEMAS, EventLog, ParticleSet,
                         SeriesEntry, Snapshot)
 from . import hdf5_header as h5h
 from .registry import Format, open_hdf5, register

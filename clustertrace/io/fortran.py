@@ -16,8 +16,8 @@ Reading happens in two steps:
    array's tag, dtype and record.  Array payloads are read later, one column
    at a time, by `RecordFile.read_array` (``numpy.fromfile`` at the offset).
 
-Every inconsistency raises `~clustertrace.errors.SnapshotError` (or
-`~clustertrace.errors.FormatError` when the file is not such a dump at all),
+Every inconsistency raises `~clustertrace.core.errors.SnapshotError` (or
+`~clustertrace.core.errors.FormatError` when the file is not such a dump at all),
 naming the file, the record number and byte offset, and what was expected.
 
 This module also holds `CGSUnits`, the unit conversion used by every reader.
@@ -31,8 +31,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import astropy.units as u
 
-from .. import units as cu
-from ..errors import FormatError, SnapshotError
+from ..core import units as cu
+from ..core.errors import FormatError, SnapshotError
 
 MAGIC_I1 = (60769, 690706)
 MAGIC_I2 = (60878, 780806)

@@ -51,8 +51,8 @@ import h5py
 from h5py import h5d, h5o
 import numpy as np
 
-from ..errors import FormatError, SnapshotError
-from ..snapshot import ParticleSet, SeriesEntry, Snapshot
+from ..core.errors import FormatError, SnapshotError
+from ..core.snapshot import ParticleSet, SeriesEntry, Snapshot
 from .fortran import CGSUnits
 from .phantom_hdf5 import guarded, guarded_loader, is_hdf5
 from . import hdf5_header as h5h
@@ -82,7 +82,9 @@ def _attr(obj, name, default=None):
     return v
 
 
-def _is_swift(f):
+def is_swift(f):
+    """True when the open HDF5 file ``f`` says it was written by SWIFT
+    (``Header`` or ``Code`` attribute ``Code``); `swift` takes those files."""
     hd = f.get("Header")
     code = _attr(hd, "Code", "") if isinstance(hd, h5py.Group) else ""
     if "SWIFT" in str(code):
@@ -106,7 +108,7 @@ def sniff(path) -> bool:
             hd = f.get("Header")
             if not isinstance(hd, h5py.Group) or "NumPart_ThisFile" not in hd.attrs:
                 return False
-            if _is_swift(f) or "format" in f.attrs:
+            if is_swift(f) or "format" in f.attrs:
                 return False
             nfiles = int(np.asarray(_attr(hd, "NumFilesPerSnapshot", 1)).reshape(-1)[0])
             if nfiles > 1:
@@ -183,7 +185,9 @@ def _units_from_attrs(attrs, path):
     return None
 
 
-def _units_from_file(f, path):
+def units_from_file(f, path):
+    """The `CGSUnits` an open GADGET-family HDF5 file ``f`` declares, or None
+    (``path`` names it in errors); also read by `gizmo_logs`."""
     return _units_from_attrs(_Attrs(f), path)
 
 

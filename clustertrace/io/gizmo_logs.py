@@ -34,8 +34,8 @@ import os
 import numpy as np
 import pandas as pd
 
-from ..errors import SnapshotError
-from ..snapshot import ACCRETION_COLUMNS
+from ..core.errors import SnapshotError
+from ..core.snapshot import ACCRETION_COLUMNS
 from .fortran import CGSUnits
 
 #: column layouts by number of fields: name -> column index
@@ -61,9 +61,9 @@ def _units(units, snapshot, source):
         return CGSUnits.from_user(units, source)
     if snapshot is not None:
         import h5py
-        from .gadget import _units_from_file
+        from .gadget import units_from_file
         with h5py.File(os.fspath(snapshot), "r") as f:
-            U = _units_from_file(f, os.fspath(snapshot))
+            U = units_from_file(f, os.fspath(snapshot))
         if U is None:
             raise SnapshotError(os.fspath(snapshot), "/Header", "UnitLength_In_CGS, "
                                 "UnitMass_In_CGS, UnitVelocity_In_CGS for the log's units")
@@ -157,7 +157,7 @@ def read_bhswallow(sources, *, units=None, snapshot=None, extra=False,
     Returns
     -------
     pandas.DataFrame
-        Columns of `clustertrace.snapshot.ACCRETION_COLUMNS` (``gas_id,
+        Columns of `clustertrace.core.snapshot.ACCRETION_COLUMNS` (``gas_id,
         sink_id, time, x, y, z, vx, vy, vz, mass``; velocities NaN), in code
         units (pc, Msun, Myr), sorted by time; ``attrs["units"]``,
         ``attrs["files"]`` (rows per file, layout).

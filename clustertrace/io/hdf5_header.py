@@ -1,7 +1,7 @@
 """Cheap reads of a few HDF5 attributes, for indexing long series.
 
 `open_series` reads, of each file, only what orders the series and counts its
-particles (a `~clustertrace.snapshot.SeriesEntry`): a handful of attributes.
+particles (a `~clustertrace.core.snapshot.SeriesEntry`): a handful of attributes.
 Through h5py's high-level API one attribute read costs about 100-150 us
 (``obj.attrs[name]`` turns the HDF5 type into a numpy dtype and back on each
 read) and a file open about 250 us, against about 50 us and 110 us through

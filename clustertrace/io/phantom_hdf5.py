@@ -23,8 +23,8 @@ from contextlib import contextmanager
 import h5py
 import numpy as np
 
-from ..errors import FormatError, SnapshotError
-from ..snapshot import ParticleSet, Snapshot
+from ..core.errors import FormatError, SnapshotError
+from ..core.snapshot import ParticleSet, Snapshot
 from .fortran import CGSUnits
 from .registry import Format, open_hdf5, register
 

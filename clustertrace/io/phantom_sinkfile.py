@@ -32,7 +32,7 @@ import re
 import numpy as np
 import pandas as pd
 
-from ..errors import SnapshotError
+from ..core.errors import SnapshotError
 from .fortran import CGSUnits
 
 SINK_TRACK_COLUMNS = ["sink_id", "time", "x", "y", "z", "vx", "vy", "vz", "mass",

@@ -7,7 +7,7 @@ registration order unless ``format=`` names one.
 
 Two optional parts serve `open_series` on long series (docs/formats.md,
 "Opening a series"): ``index(path, **kwargs)`` returns a
-`~clustertrace.snapshot.SeriesEntry` (time, particle counts) from one cheap
+`~clustertrace.core.snapshot.SeriesEntry` (time, particle counts) from one cheap
 open, or None whenever it cannot (not this format, damaged, an unusual
 layout), and the caller then uses ``sniff`` and ``open``; ``exclusive`` says
 that the sniffer accepts no file that another exclusive format's sniffer
@@ -23,7 +23,7 @@ import os
 from dataclasses import dataclass
 from typing import Callable
 
-from ..errors import FormatError, SnapshotError
+from ..core.errors import FormatError, SnapshotError
 
 # Reader modules, imported on first use.  A module that is listed here but
 # missing is an installation error and raises.
@@ -41,7 +41,7 @@ _READER_MODULES = [
 class Format:
     """A snapshot format: ``name``, ``sniff(path)`` and ``open(path, **kw)``.
 
-    ``index(path, **kw)`` (optional) returns a `~clustertrace.snapshot.SeriesEntry`
+    ``index(path, **kw)`` (optional) returns a `~clustertrace.core.snapshot.SeriesEntry`
     or None and must never raise; ``exclusive``: see the module docstring.
     """
 

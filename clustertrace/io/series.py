@@ -1,7 +1,7 @@
 """Open a snapshot series from a folder, a glob pattern or a list of files.
 
 Of each file only what orders the series and counts its particles is read (a
-`~clustertrace.snapshot.SeriesEntry`), with one open of the file where the
+`~clustertrace.core.snapshot.SeriesEntry`), with one open of the file where the
 format has an ``index`` (our format, GADGET/GIZMO HDF5), and the format found
 for one file is tried first on the next.  docs/formats.md, "Opening a series".
 """
@@ -10,8 +10,8 @@ from __future__ import annotations
 import glob
 import os
 
-from ..errors import SnapshotError
-from ..snapshot import SeriesEntry, SnapshotSeries
+from ..core.errors import SnapshotError
+from ..core.snapshot import SeriesEntry, SnapshotSeries
 from .registry import claims_first, detect_format, formats, open_snapshot
 
 

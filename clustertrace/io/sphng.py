@@ -35,8 +35,8 @@ import os
 
 import numpy as np
 
-from ..errors import FormatError, SnapshotError
-from ..snapshot import ParticleSet, Snapshot
+from ..core.errors import FormatError, SnapshotError
+from ..core.snapshot import ParticleSet, Snapshot
 from .fortran import CGSUnits, RecordFile, parse_dump, peek_dump
 from .registry import Format, register
 

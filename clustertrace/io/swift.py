@@ -31,10 +31,10 @@ import h5py
 import numpy as np
 import astropy.units as u
 
-from ..errors import FormatError, SnapshotError
-from ..snapshot import ParticleSet, Snapshot
+from ..core.errors import FormatError, SnapshotError
+from ..core.snapshot import ParticleSet, Snapshot
 from .fortran import CGSUnits
-from .gadget import _attr, _is_swift
+from .gadget import is_swift
 from .phantom_hdf5 import guarded, guarded_loader, is_hdf5
 from .registry import Format, open_hdf5, register
 
@@ -62,7 +62,7 @@ def sniff(path) -> bool:
         return False
     try:
         with h5py.File(path, "r") as f:
-            return _is_swift(f)
+            return is_swift(f)
     except Exception:  # a sniffer never raises: corrupt HDF5 is "not mine"
         return False
 
@@ -105,7 +105,7 @@ def read_swift(path, *, units=None, sink_type=3, kernel_gamma=None) -> Snapshot:
     path = os.fspath(path)
     f = open_hdf5(path)
     with f:
-        if not _is_swift(f):
+        if not is_swift(f):
             raise FormatError(path, "/Header.attrs['Code']", "SWIFT; not a SWIFT file")
         hd = f["Header"]
         if units is not None:

@@ -19,6 +19,9 @@ density        Msun / pc^3            6.7679e-23 g cm^-3
 """
 from __future__ import annotations
 
+import functools
+import inspect
+
 import numpy as np
 import astropy.constants as const
 import astropy.units as u
@@ -74,6 +77,78 @@ def to_code(value, unit, *, name="value"):
     if np.isscalar(value):
         return float(value)
     return np.asarray(value, dtype=float)
+
+
+def code_units(**units):
+    """Decorator: convert the named arguments of a public function to code units.
+
+    ``@code_units(pos=LENGTH, mass=MASS)`` makes ``f(pos, mass, ...)`` accept
+    for ``pos`` and ``mass`` either plain numbers/arrays (taken to be in code
+    units) or astropy Quantities in any compatible unit (km, AU, kg, yr, ...),
+    converted by `to_code` before ``f`` runs; an incompatible unit raises
+    `~astropy.units.UnitConversionError` naming the argument.  ``None`` and
+    plain values are passed through unchanged.  The mapping is kept as
+    ``f.code_units`` (tests/test_units_api.py calls every public function
+    with Quantities in other units through it).
+
+    A unit may also be given as a string (``"pc"``) or, for a cgs argument
+    such as a potential in cm^2 s^-2, any unit: the value is converted to it.
+    """
+    wanted = {name: u.Unit(unit) for name, unit in units.items()}
+
+    def wrap(fn):
+        sig = inspect.signature(fn)
+        missing = set(wanted) - set(sig.parameters)
+        if missing:
+            raise TypeError(f"{fn.__qualname__}: code_units names unknown "
+                            f"arguments {sorted(missing)}")
+
+        @functools.wraps(fn)
+        def inner(*args, **kwargs):
+            bound = sig.bind_partial(*args, **kwargs)
+            for name, unit in wanted.items():
+                value = bound.arguments.get(name)
+                if isinstance(value, u.Quantity):
+                    bound.arguments[name] = to_code(value, unit, name=name)
+            return fn(*bound.args, **bound.kwargs)
+
+        inner.code_units = dict(wanted)
+        return inner
+
+    return wrap
+
+
+def positions(value, name="pos"):
+    """An (N, 3) float array of positions [pc] from an array or a Quantity.
+
+    Raises ValueError naming ``name`` for another shape; an empty input gives
+    shape (0, 3).
+    """
+    a = np.asarray(to_code(value, LENGTH, name=name), float)
+    if a.size == 0:
+        return a.reshape(0, 3)
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise ValueError(f"{name}: expected shape (N, 3), got {a.shape}")
+    return a
+
+
+def per_particle(value, n, unit, name="value", default=None):
+    """An (n,) float array in ``unit`` from a scalar, an array or a Quantity.
+
+    A scalar (or one-element input) is broadcast to all n; ``None`` gives
+    ``default`` broadcast (an error when ``default`` is None too); another
+    length raises ValueError naming ``name``.
+    """
+    if value is None:
+        if default is None:
+            raise ValueError(f"{name}: a value is required")
+        value = default
+    a = np.asarray(to_code(value, unit, name=name), float).reshape(-1)
+    if a.size == 1 and n != 1:
+        a = np.full(n, a[0])
+    if a.shape != (n,):
+        raise ValueError(f"{name}: expected {n} values, got {a.shape}")
+    return a
 
 
 def potential_to_cgs(phi_code):

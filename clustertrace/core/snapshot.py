@@ -8,7 +8,7 @@ snapshot.  Columns are read lazily and one at a time: a reader hands each
 code units) and nothing is read until a column is asked for.  This keeps a
 series of 10^7-particle snapshots cheap to open and scan.
 
-All arrays are in the code units of :mod:`clustertrace.units` (pc, Msun, Myr);
+All arrays are in the code units of :mod:`clustertrace.core.units` (pc, Msun, Myr);
 ``ParticleSet.quantity`` attaches astropy units.
 """
 from __future__ import annotations
@@ -73,7 +73,7 @@ class ParticleSet:
     ``pset[name]`` returns the column as a numpy array, reading and checking it
     on first use: shape ``(n,)`` or ``(n, 3)``, finite floats (columns listed
     in ``allow_nonfinite`` excepted), unique ids.  ``pset.loaded`` names the
-    columns read so far; ``pset.release(name)`` drops one from memory.
+    columns read so far; ``pset.release(name)`` drops one that can be read again.
     """
 
     def __init__(self, kind, n, columns=(), loader: Loader | None = None,
@@ -86,10 +86,12 @@ class ParticleSet:
         self.source = str(source)
         self._loader = loader
         self._cache: dict[str, np.ndarray] = {}
+        self._given: set[str] = set()      # columns handed in as data (not re-readable)
         self._allow_nonfinite = set(allow_nonfinite)
         names = list(columns)
         for name, arr in (data or {}).items():
             self._cache[name] = self._check(name, np.asarray(arr))
+            self._given.add(name)
             if name not in names:
                 names.append(name)
         self._columns = tuple(names)
@@ -127,11 +129,17 @@ class ParticleSet:
         return set(self._cache)
 
     def release(self, name=None):
-        """Forget one column (or all, if ``name`` is None) to free memory."""
-        if name is None:
-            self._cache.clear()
-        else:
-            self._cache.pop(name, None)
+        """Forget one column (or all, if ``name`` is None) that can be read again.
+
+        Columns read through the loader are dropped from memory and read
+        anew on next use; columns handed in as ``data`` (all columns of an
+        in-memory set) are kept, since nothing could give them back.
+        """
+        if self._loader is None:
+            return
+        for key in ([name] if name is not None else list(self._cache)):
+            if key not in self._given:
+                self._cache.pop(key, None)
 
     def get(self, name, default=None):
         """Return column ``name`` or ``default`` when the source lacks it."""
@@ -299,6 +307,14 @@ class Snapshot:
         if callable(self._events):
             self._events = self._events()
         return self._events
+
+    def with_particles(self, gas=None, sinks=None) -> "Snapshot":
+        """A snapshot of the same time, file, units, metadata and (still
+        unread, if so) event log, with ``gas`` and/or ``sinks`` replaced."""
+        return Snapshot(self.time, self.gas if gas is None else gas,
+                        self.sinks if sinks is None else sinks, units=self.units,
+                        meta=self.meta, events=self._events, path=self.path,
+                        format=self.format)
 
     def __repr__(self):
         return (f"<Snapshot t={self.time:.6g} Myr: {len(self.gas)} gas, "
