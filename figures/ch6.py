@@ -459,7 +459,7 @@ def fig_6_14(vd):
     Parameters
     ----------
     vd : pandas.DataFrame
-        `clustertrace.properties.velocity_distance`: ``kind`` ("sink"/"gas"),
+        `clustertrace.property_tables.velocity_distance`: ``kind`` ("sink"/"gas"),
         ``r`` [pc], ``v_kms`` [km s^-1].
     """
     fig, ax = new_figure()

@@ -6,6 +6,7 @@ import astropy.constants as const
 import astropy.units as u
 
 from clustertrace import properties as pr
+from clustertrace import property_tables as pt
 from clustertrace.core import units as cu
 from clustertrace.history import AccretionHistory
 from clustertrace.core.snapshot import Snapshot
@@ -109,7 +110,7 @@ def test_density_profile_slope(rng):
     m = np.ones(n)
     tab = pd.DataFrame({"sink_id": np.arange(n), "x": p[:, 0], "y": p[:, 1],
                         "z": p[:, 2], "rho_local": pr.local_density(p, m)})
-    prof, slope = pr.density_profile(tab, np.zeros(3), r_range=(0.3, 3.0))
+    prof, slope = pt.density_profile(tab, np.zeros(3), r_range=(0.3, 3.0))
     assert slope == pytest.approx(-2.0, abs=0.15)
     assert (np.diff(prof["r"]) >= 0).all()
 
@@ -163,7 +164,7 @@ def test_cluster_tables_by_hand():
         _snap(3.0, _sinks([1, 2, 3], sp, sv, [2, 2, 1]), _gas([99], [[50, 0, 0]], [1])),
     ]
     labels = [{1: 7, 2: 7, 3: -1}, {1: 7, 2: 7, 3: -1}, {1: 7, 2: 7, 3: -1}]
-    ct = pr.cluster_table(snaps, h, labels)
+    ct = pt.cluster_table(snaps, h, labels)
     assert list(ct["cluster_id"]) == [7, 7, 7]
     assert list(ct["m_sinks"]) == [2.0, 3.0, 4.0]
     assert list(ct["m_conserved"]) == [4.0, 4.0, 4.0]          # sinks + gas to accrete
@@ -184,21 +185,21 @@ def test_cluster_tables_by_hand():
     assert ct["hmr_sinks"].iloc[0] == pytest.approx(1.0)
     assert ct.attrs["units"]["m_sinks"] == "Msun"
 
-    st = pr.sink_table(snaps, h, labels)
+    st = pt.sink_table(snaps, h, labels)
     assert len(st) == 9
     s3 = st[(st["time"] == 3.0) & (st["sink_id"] == 1)].iloc[0]
     assert s3["sf_age"] == pytest.approx(2.0) and s3["cluster_id"] == 7
     assert s3["d_cluster"] == pytest.approx(1.0)
     assert s3["age"] == pytest.approx(2.5)
-    tot = pr.totals_table(st, ct)
+    tot = pt.totals_table(st, ct)
     assert list(tot["m_sinks_total"]) == [3.0, 4.0, 5.0]
     assert list(tot["n_clusters"]) == [1, 1, 1]
     assert list(tot["m_cluster_max"]) == [2.0, 3.0, 4.0]
 
     # fixed membership {sinks 1, 2} followed as a reservoir: conserved mass constant
-    rt = pr.cluster_reservoir_table(snaps, h, {0: [1, 2]})
+    rt = pt.cluster_reservoir_table(snaps, h, {0: [1, 2]})
     assert np.allclose(rt["m_conserved"], 4.0)
 
     track = ct[["time", "x", "y", "z"]]
-    ad = pr.accretion_distance_table(h, [1, 2], track)
+    ad = pt.accretion_distance_table(h, [1, 2], track)
     assert len(ad) == 4

@@ -715,8 +715,8 @@ class Pipeline:
         return self._cached("totals", (keys,), compute)
 
     def stage_sink_table(self):
-        """`clustertrace.properties.sink_table` over the series."""
-        from clustertrace.properties import sink_table
+        """`clustertrace.property_tables.sink_table` over the series."""
+        from clustertrace.property_tables import sink_table
         tc = self.config["tables"]
 
         def compute(folder):
@@ -731,7 +731,7 @@ class Pipeline:
 
     def stage_cluster_table(self):
         """`cluster_table` over the series, plus the ranked final clusters."""
-        from clustertrace.properties import cluster_table
+        from clustertrace.property_tables import cluster_table
         from .tables import final_clusters
         rng = self.config["tables"]["slope_mass_range"]
 
@@ -753,7 +753,7 @@ class Pipeline:
 
     def stage_cluster_reservoirs(self):
         """`cluster_reservoir_table` of each final cluster's member set."""
-        from clustertrace.properties import cluster_reservoir_table
+        from clustertrace.property_tables import cluster_reservoir_table
         from .tables import member_sets
         rng = self.config["tables"]["slope_mass_range"]
 

@@ -27,11 +27,11 @@ import pandas as pd
 
 from clustertrace.core import units as cu
 from clustertrace.maps import gas_scatter_table, snapshot_map
-from clustertrace.properties import (accretion_distance_table, centre_of_mass,
-                                     density_profile, iso_density_mass,
-                                     clump_relation_mass,
-                                     iso_potential_mass, lagrangian_radius,
-                                     velocity_distance)
+from clustertrace.properties import (centre_of_mass, clump_relation_mass,
+                                     iso_density_mass, iso_potential_mass,
+                                     lagrangian_radius)
+from clustertrace.property_tables import (accretion_distance_table, density_profile,
+                                          velocity_distance)
 from clustertrace.core.snapshot import Snapshot
 
 #: One pc/Myr in km/s.
@@ -58,7 +58,7 @@ def final_clusters(labels, clusters):
     labels : DataFrame
         `labels_table` output.
     clusters : DataFrame
-        `clustertrace.properties.cluster_table` output.
+        `clustertrace.property_tables.cluster_table` output.
 
     Returns
     -------
@@ -311,7 +311,7 @@ def formation_sites(history, paths, acc):
 def accretion_sites(history, sink_ids, track):
     """Accretion positions of the gas of ``sink_ids`` relative to ``track``.
 
-    Uses `clustertrace.properties.accretion_distance_table` (distance ``r``
+    Uses `clustertrace.property_tables.accretion_distance_table` (distance ``r``
     from the interpolated centre) and adds the offsets ``dx, dy, dz`` [pc]
     and the protosink flag.
     """
