@@ -72,6 +72,7 @@ from scipy.optimize import linear_sum_assignment
 
 from .core import units as cu
 from .core.errors import SnapshotError
+from .core.hermite import hermite_position, hermite_velocity, sample_track
 from .core.snapshot import Snapshot
 
 ACCRETION_COLUMNS = ["gas_id", "sink_id", "t_start", "t_end", "mass", "x", "y", "z",
@@ -289,28 +290,6 @@ def _racc(s):
                         "(needed to reconstruct accretion)")
 
 
-def _hermite(p0, v0, p1, v1, dt, s):
-    """Cubic Hermite positions at fractions ``s`` (K,) of the interval: (n, K, 3)."""
-    s = s[None, :, None]
-    h00 = 2 * s**3 - 3 * s**2 + 1
-    h10 = s**3 - 2 * s**2 + s
-    h01 = -2 * s**3 + 3 * s**2
-    h11 = s**3 - s**2
-    return (h00 * p0[:, None] + h10 * dt * v0[:, None] + h01 * p1[:, None]
-            + h11 * dt * v1[:, None])
-
-
-def _hermite_vel(p0, v0, p1, v1, dt, s):
-    """Velocities of the cubic Hermite curve of `_hermite` at fractions ``s``: (n, K, 3)."""
-    s = s[None, :, None]
-    d00 = 6 * s**2 - 6 * s
-    d10 = 3 * s**2 - 4 * s + 1
-    d01 = -6 * s**2 + 6 * s
-    d11 = 3 * s**2 - 2 * s
-    return (d00 * p0[:, None] + d10 * dt * v0[:, None] + d01 * p1[:, None]
-            + d11 * dt * v1[:, None]) / dt
-
-
 def _sink_paths(a, b, match, s, paths):
     """Positions, velocities and masses of the sinks of ``b`` along the interval.
 
@@ -343,8 +322,11 @@ def _sink_paths(a, b, match, s, paths):
     if old.any():
         ia = match[old]
         pa, va, ma = a.sinks["pos"][ia], _vel(a.sinks)[ia], a.sinks["mass"][ia]
-        pos[old] = _hermite(pa, va, pb[old], vb[old], dt, s)
-        vel[old] = _hermite_vel(pa, va, pb[old], vb[old], dt, s)
+        sk = s[None, :, None]
+        pos[old] = hermite_position(pa[:, None], va[:, None], pb[old][:, None],
+                                    vb[old][:, None], dt, sk)
+        vel[old] = hermite_velocity(pa[:, None], va[:, None], pb[old][:, None],
+                                    vb[old][:, None], dt, sk)
         mass[old] = ma[:, None] + (mb[old] - ma)[:, None] * s[None, :]
     if (~old).any():
         tf = np.full(nB, t0)
@@ -696,16 +678,7 @@ class SinkTracks:
 
     def at(self, sid, times):
         """Positions (K, 3) of track ``sid`` at ``times`` [Myr]."""
-        t, p, v = self._tracks[sid]
-        times = np.asarray(times, dtype=float)
-        if len(t) == 1:
-            return np.repeat(p[:1], len(times), axis=0)
-        tc = np.clip(times, t[0], t[-1])
-        i = np.clip(np.searchsorted(t, tc, side="right") - 1, 0, len(t) - 2)
-        h = (t[i + 1] - t[i])[:, None]
-        x = ((tc - t[i])[:, None]) / h
-        return ((2 * x**3 - 3 * x**2 + 1) * p[i] + (x**3 - 2 * x**2 + x) * h * v[i]
-                + (-2 * x**3 + 3 * x**2) * p[i + 1] + (x**3 - x**2) * h * v[i + 1])
+        return sample_track(*self._tracks[sid], times)
 
     def tie(self, snap):
         """Track id of each sink row of ``snap`` (-1 when none is close)."""

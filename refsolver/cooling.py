@@ -89,6 +89,13 @@ class KoyamaInutsukaCooling:
     any number of threads.
     """
 
+    @classmethod
+    def from_params(cls, params):
+        """The cooling a run's parameters ask for: ``params.cooling.t_exp``,
+        ``heating`` and the gas's ``params.hydro.gamma`` (a `SimParams`)."""
+        return cls(t_exp=params.cooling.t_exp, heating=params.cooling.heating,
+                   gamma=params.hydro.gamma)
+
     def __init__(self, t_exp=T_EXP_KI02, heating=HEATING_KI02, mu=MU_ATOMIC,
                  mu_n=None, gamma=5.0 / 3.0, n_min=1.0e-6, n_max=1.0e10,
                  nbins=16384):

@@ -40,280 +40,34 @@ section "Time integration and the run driver", describes the scheme; in short:
   neighbour starting a step is *woken*: its step ends early, at the end of
   the next substep (see `Integrator` and docs/solver.md).
 
-The integrator memory lives in ``state.integrator`` (see `MEMORY_KEYS`):
-keys starting ``g_`` are arrays over gas (first axis N), ``s_`` arrays over
-sinks (first axis M), other keys are scalars; keys starting ``_`` are
-transient (never written to snapshots).  Use `remove_gas`, `add_sinks` and
-`remove_sinks` to change the particle set so this memory stays consistent.
+The integrator memory lives in ``state.integrator`` (see
+`refsolver.timebins.MEMORY_KEYS`): keys starting ``g_`` are arrays over gas
+(first axis N), ``s_`` arrays over sinks (first axis M), other keys are
+scalars; keys starting ``_`` are transient (never written to snapshots).
+Use `refsolver.particle_edits` (`remove_gas`, `add_sinks`, `remove_sinks`)
+to change the particle set so this memory stays consistent.
+
+The module holds the integrator (bins, substeps, evaluations, hooks); the
+step formulae of the two schemes are in `refsolver.schemes`, the memory and
+the bins in `refsolver.timebins`.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from clustertrace.core.errors import ClustertraceError
-
 from .params import ParameterError, SimParams
-from .state import Derivs, State
+from .particle_edits import reindex_derivs
+from .schemes import SCHEMES, scheme
+from .state import State
+from .timebins import MEMORY_KEYS, SNAP_TOL, IntegratorError, align_bin, bins_for
 
-__all__ = ["Integrator", "IntegratorError", "add_sinks", "mark_modified",
-           "remove_gas", "remove_sinks", "synchronised", "timesteps",
-           "MEMORY_KEYS", "SCHEMES"]
+__all__ = ["Integrator", "MAX_GROWTH", "LIMITER_NEIGHBOURS"]
 
-#: Weights of eq. 2.46 (start and half-step rates) and the error factor of 2.48.
-W_START, W_HALF, TE_FACTOR = 1.0 / 256.0, 255.0 / 256.0, 1.0 / 512.0
 #: Largest growth of a particle's timestep from one step to the next.
 MAX_GROWTH = 2.0
-#: Relative tolerance (in units of dt_max) under which a block end is snapped
-#: onto the target time instead of leaving a sliver block.
-SNAP_TOL = 1e-9
-SCHEMES = ("rkf2", "leapfrog")
 #: Nearest particles searched by the neighbour timestep limiter; those within
 #: 2 h are its neighbours (about 58 for hfact 1.2, so this leaves a margin).
 LIMITER_NEIGHBOURS = 80
-
-#: The integrator memory: key -> (kind, meaning).  kind "s" scalar, "g" gas
-#: array, "k" sink array.  Units in brackets.
-MEMORY_KEYS = {
-    "scheme": ("s", "'rkf2' or 'leapfrog' (the scheme the memory belongs to)"),
-    "max_bins": ("s", "number of bins K; a block has 2^K ticks"),
-    "initialized": ("s", "1 once the first derivative evaluation is done"),
-    "tick": ("s", "current tick inside the block, 0 .. 2^K (0 = synchronised)"),
-    "block_t0": ("s", "start time of the current block [Myr]"),
-    "block_t1": ("s", "end time of the current block [Myr]"),
-    "block_index": ("s", "blocks completed since interval_t0"),
-    "interval_t0": ("s", "time the blocks towards interval_t1 are counted from [Myr]"),
-    "interval_t1": ("s", "target time of the current advance [Myr]"),
-    "sub_bin": ("s", "bin of the current substep (the sinks' bin)"),
-    "n_eval": ("s", "derivative evaluations so far"),
-    "n_updates": ("s", "sum over evaluations of the active particles (gas + sinks)"),
-    "g_pos0": ("g", "position at the start of the particle's step [pc]"),
-    "g_vel0": ("g", "velocity at the start of the step [pc/Myr]"),
-    "g_u0": ("g", "u at the start of the step [pc^2/Myr^2]"),
-    "g_h0": ("g", "h at the start of the step [pc]"),
-    "g_rho0": ("g", "density at the start of the step [Msun/pc^3]"),
-    "g_acc0": ("g", "acceleration at the start of the step [pc/Myr^2]"),
-    "g_dudt0": ("g", "du/dt at the start of the step [pc^2/Myr^3]"),
-    "g_divv0": ("g", "div v at the start of the step [1/Myr] (h prediction)"),
-    "g_acch": ("g", "rkf2: acceleration at the half step [pc/Myr^2]"),
-    "g_dudth": ("g", "rkf2: du/dt at the half step [pc^2/Myr^3]"),
-    "g_rhoh": ("g", "rkf2: density at the half step [Msun/pc^3] (cooling)"),
-    "g_bin": ("g", "timestep bin k (dt = (block_t1 - block_t0) / 2^k)"),
-    "g_tstart": ("g", "tick at which the particle's current step started"),
-    "g_dtnext": ("g", "timestep wanted for the next step [Myr]"),
-    "g_wake": ("g", "1: step ends at the end of the next substep (woken by the limiter)"),
-    "s_pos0": ("k", "sink position at the start of the substep [pc]"),
-    "s_vel0": ("k", "sink velocity at the start of the substep [pc/Myr]"),
-    "s_acc0": ("k", "sink acceleration at the start of the substep [pc/Myr^2]"),
-    "s_acch": ("k", "rkf2: sink acceleration at the half substep [pc/Myr^2]"),
-    "s_dtnext": ("k", "timestep the sink wants [Myr]"),
-}
-_RKF_ONLY = {"g_acch", "g_dudth", "g_rhoh", "s_acch"}
-
-
-class IntegratorError(ClustertraceError, RuntimeError):
-    """The integration cannot continue (bad memory, timestep, physics output)."""
-
-
-# ------------------------------------------------------- particle-set helpers
-def _pending(state):
-    return state.integrator.setdefault("_pending", [])
-
-
-def mark_modified(state: State) -> None:
-    """Tell the integrator that a hook changed sinks in place.
-
-    Call it after changing ``state.sink_pos``, ``sink_vel`` or ``sink_mass``
-    directly (the integrator also compares them before and after the hooks).
-    `remove_gas`, `add_sinks` and `remove_sinks` call it themselves.  The
-    integrator then re-evaluates the start-of-step derivatives of the sinks
-    and of the gas starting a new step.
-    """
-    _pending(state).append(("modified", None))
-
-
-def remove_gas(state: State, mask) -> np.ndarray:
-    """Remove gas particles (accreted or merged into a sink), keeping order.
-
-    Parameters
-    ----------
-    state : State
-        Modified in place: every gas field and every ``g_`` integrator array.
-    mask : (N,) array_like of bool
-        True for the particles to remove.
-
-    Returns
-    -------
-    keep : ndarray of int64
-        Indices (into the old arrays) of the particles kept.
-
-    Notes
-    -----
-    Inside an event hook, the `Derivs` the hook received is re-indexed the
-    same way by the integrator after the hook returns, so later hooks see
-    consistent arrays; a hook that keeps using ``derivs`` after removing gas
-    must index it with ``keep`` itself.
-    """
-    n = state.n_gas
-    mask = np.asarray(mask, dtype=bool)
-    if mask.shape != (n,):
-        raise ValueError(f"remove_gas: mask must have shape ({n},), got {mask.shape}")
-    keep = np.flatnonzero(~mask)
-    for name in ("pos", "vel", "mass", "u", "h", "id", "rho"):
-        setattr(state, name, np.ascontiguousarray(getattr(state, name)[keep]))
-    for key, val in state.integrator.items():
-        if key.startswith("g_"):
-            state.integrator[key] = np.ascontiguousarray(val[keep])
-    _pending(state).append(("gas", keep))
-    return keep
-
-
-def add_sinks(state: State, pos, vel, mass, ids, t_form, spin=None) -> None:
-    """Append sinks, with integrator memory for them.
-
-    Parameters
-    ----------
-    state : State
-        Modified in place.
-    pos, vel : (K, 3) array_like
-        Positions [pc] and velocities [pc/Myr].
-    mass : (K,) array_like
-        Masses [Msun].
-    ids : (K,) array_like of int
-        Persistent sink ids (unique among the sinks).
-    t_form : (K,) array_like or float
-        Formation times [Myr].
-    spin : (K, 3) array_like, optional
-        Spin angular momenta [Msun pc^2/Myr]; default 0.
-
-    Notes
-    -----
-    Hooks run when the sinks are synchronised, so a new sink starts its
-    step at once: its start-of-step state is ``pos``/``vel`` and its
-    acceleration is evaluated by the integrator right after the hooks.  Its
-    wanted timestep is that of the substep just completed.
-    """
-    pos = np.asarray(pos, dtype=float).reshape(-1, 3)
-    k = len(pos)
-    vel = np.asarray(vel, dtype=float).reshape(k, 3)
-    mass = np.asarray(np.broadcast_to(mass, (k,)), dtype=float)
-    ids = np.asarray(ids, dtype=np.int64).reshape(k)
-    t_form = np.asarray(np.broadcast_to(t_form, (k,)), dtype=float)
-    spin = np.zeros((k, 3)) if spin is None else np.asarray(spin, float).reshape(k, 3)
-    if np.intersect1d(ids, state.sink_id).size or len(np.unique(ids)) != k:
-        raise ValueError(f"add_sinks: sink ids must be new and unique, got {ids.tolist()}")
-    state.sink_pos = np.concatenate([state.sink_pos, pos])
-    state.sink_vel = np.concatenate([state.sink_vel, vel])
-    state.sink_mass = np.concatenate([state.sink_mass, mass])
-    state.sink_spin = np.concatenate([state.sink_spin, spin])
-    state.sink_id = np.concatenate([state.sink_id, ids])
-    state.sink_t_form = np.concatenate([state.sink_t_form, t_form])
-    mem = state.integrator
-    sub_dt = _substep_dt(mem) if mem.get("initialized") else np.inf
-    new = {"s_pos0": pos, "s_vel0": vel, "s_acc0": np.zeros((k, 3)),
-           "s_acch": np.zeros((k, 3)), "s_dtnext": np.full(k, sub_dt)}
-    for key, val in list(mem.items()):
-        if key.startswith("s_"):
-            mem[key] = np.concatenate([val, new[key]])
-    _pending(state).append(("sinks_add", k))
-
-
-def remove_sinks(state: State, mask) -> np.ndarray:
-    """Remove sinks (e.g. after a merger), keeping order.
-
-    Parameters
-    ----------
-    state : State
-        Modified in place: sink fields and ``s_`` integrator arrays.
-    mask : (M,) array_like of bool
-        True for the sinks to remove.
-
-    Returns
-    -------
-    keep : ndarray of int64
-        Indices of the sinks kept.
-    """
-    m = state.n_sinks
-    mask = np.asarray(mask, dtype=bool)
-    if mask.shape != (m,):
-        raise ValueError(f"remove_sinks: mask must have shape ({m},), got {mask.shape}")
-    keep = np.flatnonzero(~mask)
-    for name in ("sink_pos", "sink_vel", "sink_mass", "sink_spin", "sink_id",
-                 "sink_t_form"):
-        setattr(state, name, np.ascontiguousarray(getattr(state, name)[keep]))
-    for key, val in state.integrator.items():
-        if key.startswith("s_"):
-            state.integrator[key] = np.ascontiguousarray(val[keep])
-    _pending(state).append(("sinks_keep", keep))
-    return keep
-
-
-def synchronised(state: State) -> np.ndarray:
-    """Gas particles at the start of a step at ``state.t`` (bool (N,)).
-
-    Their position, velocity and u are integrated values; the others hold
-    predictions (or, for particles at their half step, the RKF stage).
-    """
-    mem = state.integrator
-    tick = int(mem.get("tick", 0))
-    if not mem.get("initialized") or tick in (0, 1 << int(mem["max_bins"])):
-        return np.ones(state.n_gas, dtype=bool)
-    return mem["g_tstart"] == tick
-
-
-def timesteps(state: State) -> np.ndarray:
-    """Current timestep of every gas particle [Myr] (block length / 2^bin)."""
-    mem = state.integrator
-    if not mem.get("initialized"):
-        raise IntegratorError("timesteps: the integrator memory is not initialised")
-    delta = mem["block_t1"] - mem["block_t0"]
-    if delta <= 0:  # between blocks: the bins of the coming block are not chosen
-        return np.asarray(mem["g_dtnext"], dtype=float).copy()
-    return np.ldexp(delta, -np.asarray(mem["g_bin"], dtype=np.int64).astype(int))
-
-
-def _substep_dt(mem):
-    delta = mem["block_t1"] - mem["block_t0"]
-    return float(np.ldexp(delta, -int(mem["sub_bin"]))) if delta > 0 else np.inf
-
-
-def _align_bin(tick, K):
-    """Smallest (coarsest) bin whose steps start at ``tick`` (0 at tick 0)."""
-    if tick == 0:
-        return 0
-    tz = (tick & -tick).bit_length() - 1
-    return K - tz
-
-
-def _bins_for(dt_want, delta, K, ids):
-    """Smallest k with delta / 2^k <= dt_want (1 + SNAP_TOL) (vectorised).
-
-    The tolerance keeps a block that is an ulp longer than dt_max (block
-    ends are computed as interval_t0 + j dt_max) in bin 0.
-    """
-    raw = np.asarray(dt_want, dtype=float)
-    dt_want = raw * (1.0 + SNAP_TOL)
-    if dt_want.size == 0:
-        return np.zeros(0, dtype=np.int64)
-    if not np.all(dt_want > 0):
-        bad = np.flatnonzero(~(dt_want > 0))
-        raise IntegratorError(f"non-positive or NaN timestep for particle id(s) "
-                              f"{ids[bad[:5]].tolist()}")
-    with np.errstate(divide="ignore", over="ignore"):
-        k = np.ceil(np.log2(delta / dt_want))
-    k = np.clip(np.nan_to_num(k, posinf=K + 1.0, neginf=0.0), 0, K + 1).astype(np.int64)
-    # exact corrections of the logarithm's rounding
-    too_big = np.ldexp(delta, -k.astype(int)) > dt_want
-    k[too_big] += 1
-    ok_up = (k > 0) & (np.ldexp(delta, -(k - 1).astype(int)) <= dt_want)
-    k[ok_up] -= 1
-    if np.any(k > K - 1):
-        bad = np.flatnonzero(k > K - 1)
-        raise IntegratorError(
-            f"timestep {raw[bad[0]]:.3e} Myr of particle id {int(ids[bad[0]])} "
-            f"({len(bad)} particle(s) in all) is below the smallest bin "
-            f"{np.ldexp(delta, -(K - 1)):.3e} Myr = block / 2^(max_bins-1); raise "
-            f"integrator.max_bins (now {K}) or let sinks replace the densest gas")
-    return k
 
 
 # ----------------------------------------------------------------- integrator
@@ -353,7 +107,7 @@ class Integrator:
     def __init__(self, physics, params: SimParams, *, cooling=None, dt_limiters=()):
         ip = params.integrator
         if ip.scheme not in SCHEMES:
-            raise ParameterError(f"integrator.scheme must be one of {SCHEMES}, "
+            raise ParameterError(f"integrator.scheme must be one of {tuple(SCHEMES)}, "
                                  f"got {ip.scheme!r}")
         for name in ("tolerance", "courant", "force_factor", "dt_max"):
             if not getattr(ip, name) > 0:
@@ -364,6 +118,7 @@ class Integrator:
         self.physics = physics
         self.params = params
         self.scheme = ip.scheme
+        self.formulae = scheme(ip.scheme)        # the step formulae (refsolver.schemes)
         self.K = int(ip.max_bins)
         self.nticks = 1 << self.K
         self.eps = float(ip.tolerance)
@@ -385,9 +140,7 @@ class Integrator:
                 raise ParameterError("cooling.enabled needs hydro.eos = 'adiabatic', "
                                      f"got {params.hydro.eos!r}")
             from .cooling import KoyamaInutsukaCooling
-            self.cooling = KoyamaInutsukaCooling(t_exp=params.cooling.t_exp,
-                                                 heating=params.cooling.heating,
-                                                 gamma=params.hydro.gamma)
+            self.cooling = KoyamaInutsukaCooling.from_params(params)
 
     # ---------------------------------------------------------------- memory
     def initialize(self, state: State) -> None:
@@ -412,7 +165,7 @@ class Integrator:
                    n_eval=0, n_updates=0)
         n, m = state.n_gas, state.n_sinks
         for key, (kind, _) in MEMORY_KEYS.items():
-            if kind == "s" or (key in _RKF_ONLY and self.scheme != "rkf2"):
+            if kind == "s" or self._unused(key):
                 continue
             shape = (n if kind == "g" else m,) + ((3,) if key.endswith(
                 ("pos0", "vel0", "acc0", "acch")) else ())
@@ -429,6 +182,11 @@ class Integrator:
                                               None, first=True)
         self._apply_limiters(state, np.ones(n, bool))
 
+    def _unused(self, key):
+        """True for a memory key that only another scheme uses."""
+        return any(key in other.memory_only for other in SCHEMES.values()
+                   if other is not self.formulae)
+
     def _check_memory(self, state):
         mem = state.integrator
         if "g_wake" not in mem and "g_bin" in mem:   # memory written before the limiter
@@ -440,7 +198,7 @@ class Integrator:
                 f"{self.scheme!r} with max_bins={self.K}; restart with the same "
                 "integrator.scheme and integrator.max_bins")
         for key, (kind, _) in MEMORY_KEYS.items():
-            if key in _RKF_ONLY and self.scheme != "rkf2":
+            if self._unused(key):
                 continue
             if key not in mem:
                 raise IntegratorError(f"integrator memory lacks {key!r} ({MEMORY_KEYS[key][1]})")
@@ -510,7 +268,7 @@ class Integrator:
             t1 = t_target
         mem["block_t0"], mem["block_t1"] = t0, float(t1)
         delta = t1 - t0
-        mem["g_bin"] = _bins_for(mem["g_dtnext"], delta, self.K, state.id)
+        mem["g_bin"] = bins_for(mem["g_dtnext"], delta, self.K, state.id)
         if not self.individual and state.n_gas:
             mem["g_bin"][:] = mem["g_bin"].max()
         mem["g_tstart"] = np.zeros(state.n_gas, dtype=np.int64)
@@ -520,11 +278,11 @@ class Integrator:
     def _sub_bin(self, state, tick):
         mem = state.integrator
         delta = mem["block_t1"] - mem["block_t0"]
-        k = _align_bin(tick, self.K)
+        k = align_bin(tick, self.K)
         if state.n_gas:
             k = max(k, int(mem["g_bin"].max()))
         if state.n_sinks:
-            k = max(k, int(_bins_for(mem["s_dtnext"], delta, self.K, state.sink_id).max()))
+            k = max(k, int(bins_for(mem["s_dtnext"], delta, self.K, state.sink_id).max()))
         return k
 
     def _substep(self, state, hooks, callback):
@@ -537,7 +295,7 @@ class Integrator:
         bins, ts = mem["g_bin"], mem["g_tstart"]
         steps = np.left_shift(1, self.K - bins)
         n_active = 0
-        if self.scheme == "rkf2":  # half substep: finest-bin gas and the sinks
+        if self.formulae.half_stage:  # half substep: finest-bin gas and the sinks
             tm = T + n // 2
             half = ts + steps // 2 == tm
             d = self._evaluate(state, tm, half, np.zeros_like(half), n * dtick, True)
@@ -546,7 +304,7 @@ class Integrator:
         te = T + n
         woken = mem["g_wake"] != 0
         end = (ts + steps == te) | woken
-        half = ((ts + steps // 2 == te) & ~end if self.scheme == "rkf2"
+        half = ((ts + steps // 2 == te) & ~end if self.formulae.half_stage
                 else np.zeros_like(end))
         d = self._evaluate(state, te, half, end, n * dtick, False)
         n_active += int((half | end).sum()) + state.n_sinks
@@ -588,8 +346,8 @@ class Integrator:
         if not started.any():
             return
         delta = mem["block_t1"] - mem["block_t0"]
-        k = _bins_for(mem["g_dtnext"][started], delta, self.K, state.id[started])
-        k = np.maximum(k, _align_bin(tick, self.K))
+        k = bins_for(mem["g_dtnext"][started], delta, self.K, state.id[started])
+        k = np.maximum(k, align_bin(tick, self.K))
         if not self.individual:
             k[:] = k.max()
         mem["g_bin"][started] = k
@@ -714,27 +472,7 @@ class Integrator:
         L ((du/dt)0 + (du/dt)1)/2 (second order, like the leapfrog's final
         kick).
         """
-        mem = state.integrator
-        x0, v0, a0 = mem["g_pos0"][end], mem["g_vel0"][end], mem["g_acc0"][end]
-        u0, dudt0 = mem["g_u0"][end], mem["g_dudt0"][end]
-        d2 = dt[:, None]
-        if self.scheme == "rkf2":
-            vh = v0 + 0.5 * d2 * a0
-            x1 = x0 + d2 * (W_START * v0 + W_HALF * vh)
-            ah, duh = mem["g_acch"][end], mem["g_dudth"][end]
-            rho = mem["g_rhoh"][end]
-            short = self._woken_short(mem, end, tick)        # woken: ended early
-            if short.any():                                  # Euler predictor
-                ah, duh = np.where(short[:, None], a0, ah), np.where(short, dudt0, duh)
-                rho = np.where(short, mem["g_rho0"][end], rho)
-            v1 = v0 + d2 * (W_START * a0 + W_HALF * ah)
-            u1 = u0 + dt * (W_START * dudt0 + W_HALF * duh)
-        else:  # KDK: kick dt/2, drift dt, predicted final kick with a0
-            vh = v0 + 0.5 * d2 * a0
-            x1 = x0 + d2 * vh
-            v1 = vh + 0.5 * d2 * a0
-            u1 = u0 + dt * dudt0
-            rho = mem["g_rho0"][end]
+        x1, v1, u1, rho = self.formulae.gas_end(state.integrator, end, dt, tick)
         if self.cooling is not None and len(u1):
             u1 = np.asarray(self.cooling.cool(u1, rho, dt), dtype=float).reshape(u1.shape)
         return x1, v1, u1
@@ -749,32 +487,12 @@ class Integrator:
             state.sink_pos = self._wrapped(x0 + th * v0)
             state.sink_vel = v0 + th * a0
             return
-        if self.scheme == "rkf2":
-            vh = v0 + 0.5 * sub_dt * a0
-            state.sink_pos = self._wrapped(x0 + sub_dt * (W_START * v0 + W_HALF * vh))
-            state.sink_vel = v0 + sub_dt * (W_START * a0 + W_HALF * mem["s_acch"])
-        else:
-            vh = v0 + 0.5 * sub_dt * a0
-            state.sink_pos = self._wrapped(x0 + sub_dt * vh)
-            state.sink_vel = vh + 0.5 * sub_dt * a0
+        pos, vel = self.formulae.sinks_end(mem, sub_dt)
+        state.sink_pos, state.sink_vel = self._wrapped(pos), vel
 
     def _store_half(self, state, d, half, *, sinks):
         """Keep the half-step rates of ``half`` gas (and of the sinks)."""
-        mem = state.integrator
-        if self.scheme != "rkf2":
-            return
-        if half.any():
-            mem["g_acch"][half] = d.acc[half]
-            mem["g_dudth"][half] = d.dudt[half]
-            mem["g_rhoh"][half] = d.rho[half]
-        if sinks and state.n_sinks:
-            mem["s_acch"] = np.array(d.sink_acc, dtype=float)
-
-    @staticmethod
-    def _woken_short(mem, end, tick):
-        """Among the ``end`` gas: steps ended before their bin's end (woken)."""
-        steps = np.left_shift(1, int(mem["max_bins"]) - mem["g_bin"][end])
-        return tick - mem["g_tstart"][end] < steps
+        self.formulae.store_half(state.integrator, d, half, state.n_sinks, sinks=sinks)
 
     def _finish_gas(self, state, d, end, dt):
         """End of step for the ``end`` particles: final values, TE, next dt."""
@@ -782,33 +500,10 @@ class Integrator:
         if not end.any():
             return
         v0 = mem["g_vel0"][end]
-        if self.scheme == "leapfrog":  # final kick with the new acceleration
-            vh = v0 + 0.5 * dt[:, None] * mem["g_acc0"][end]
-            v1 = vh + 0.5 * dt[:, None] * d.acc[end]
-            # u: trapezoidal heating from u0, then the step's cooling once
-            # (correcting the cooled prediction by dt (du1 - du0) / 2 instead
-            # can drive cold gas negative: the correction ignores the cooling)
-            u1 = mem["g_u0"][end] + 0.5 * dt * (mem["g_dudt0"][end] + d.dudt[end])
-            if self.cooling is not None and len(u1):
-                u1 = np.asarray(self.cooling.cool(u1, mem["g_rho0"][end], dt),
-                                dtype=float).reshape(u1.shape)
-            state.vel[end], state.u[end] = v1, u1
-        else:
-            short = self._woken_short(mem, end, int(mem["tick"]))
-            if short.any():   # woken rkf2 step: Heun correction of the Euler predictor
-                e = np.flatnonzero(end)[short]
-                L = dt[short]
-                a0, du0 = mem["g_acc0"][e], mem["g_dudt0"][e]
-                vel, u = state.vel.copy(), state.u.copy()
-                vel[e] = mem["g_vel0"][e] + 0.5 * L[:, None] * (a0 + d.acc[e])
-                u[e] = u[e] + 0.5 * L * (d.dudt[e] - du0)
-                state.vel, state.u = vel, u
+        self.formulae.gas_correct(state, mem, d, end, dt, self.cooling)
         self._check_finite(state, end)
         h = d.h[end]
-        te = None
-        if self.scheme == "rkf2":
-            dv = np.abs(state.vel[end] - v0).max(axis=1)
-            te = TE_FACTOR * dt * dv / h
+        te = self.formulae.truncation_error(dt, v0, state.vel[end], h)
         dt_new = self._dt_limits(h, d.acc[end], d.vsig[end], dt=dt, te=te)
         self._start_gas(state, d, end)
         mem["g_dtnext"][end] = dt_new
@@ -819,13 +514,9 @@ class Integrator:
             return
         mem = state.integrator
         v0 = mem["s_vel0"]
-        if self.scheme == "leapfrog":
-            vh = v0 + 0.5 * sub_dt * mem["s_acc0"]
-            state.sink_vel = vh + 0.5 * sub_dt * d.sink_acc
-        te = None
+        self.formulae.sinks_correct(state, mem, d, sub_dt)
         h = np.full(m, self.sink_h)
-        if self.scheme == "rkf2":
-            te = TE_FACTOR * sub_dt * np.abs(state.sink_vel - v0).max(axis=1) / h
+        te = self.formulae.truncation_error(sub_dt, v0, state.sink_vel, h)
         mem["s_dtnext"] = self._dt_limits(h, d.sink_acc, None, dt=np.full(m, sub_dt), te=te)
         self._start_sinks(state, d)
 
@@ -861,13 +552,8 @@ class Integrator:
             out = np.minimum(out, np.where(amag > 0, self.force * np.sqrt(h / amag), np.inf))
             if vsig is not None:
                 out = np.minimum(out, np.where(vsig > 0, self.courant * h / vsig, np.inf))
-            if self.scheme == "rkf2":
-                if first:  # TE of a step dt is |a| dt^2 / (512 h) to leading order
-                    est = np.sqrt(self.eps * h / (TE_FACTOR * amag))
-                    out = np.minimum(out, np.where(amag > 0, est, np.inf))
-                elif te is not None:  # eq. 2.47
-                    out = np.minimum(out, np.where(te > 0, dt * np.sqrt(self.eps / te),
-                                                   np.inf))
+            out = self.formulae.error_limit(out, amag=amag, h=h, eps=self.eps, dt=dt,
+                                            te=te, first=first)
         if dt is not None:
             out = np.minimum(out, MAX_GROWTH * dt)
         return out
@@ -886,7 +572,7 @@ class Integrator:
             ops = mem.pop("_pending", [])
             modified |= bool(ops)
             for op, arg in ops:
-                _reindex_derivs(d, op, arg)
+                reindex_derivs(d, op, arg)
         if not modified:
             n0, p0, v0, m0 = before
             modified = (state.n_gas != n0 or not np.array_equal(state.sink_pos, p0)
@@ -961,18 +647,3 @@ class Integrator:
             raise IntegratorError(f"non-finite position/velocity or negative u after the "
                                   f"step of gas id(s) {ids[:5].tolist()} at t={state.t} Myr;"
                                   " lower integrator.courant / tolerance")
-
-
-def _reindex_derivs(d: Derivs, op, arg):
-    if op == "gas":
-        for name in ("acc", "dudt", "rho", "h", "omega", "pressure", "cs", "vsig",
-                     "divv", "phi"):
-            arr = getattr(d, name)
-            if arr is not None:
-                setattr(d, name, np.asarray(arr)[arg])
-    elif op == "sinks_add":
-        d.sink_acc = np.concatenate([np.asarray(d.sink_acc), np.zeros((arg, 3))])
-        d.sink_phi = np.concatenate([np.asarray(d.sink_phi), np.zeros(arg)])
-    elif op == "sinks_keep":
-        d.sink_acc = np.asarray(d.sink_acc)[arg]
-        d.sink_phi = np.asarray(d.sink_phi)[arg]

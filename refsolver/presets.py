@@ -198,9 +198,7 @@ def thesis_jeans_ratio(cooling=None, params=None):
 
     params = thesis_params() if params is None else params
     if cooling is None:
-        cooling = KoyamaInutsukaCooling(t_exp=params.cooling.t_exp,
-                                        heating=params.cooling.heating,
-                                        gamma=params.hydro.gamma)
+        cooling = KoyamaInutsukaCooling.from_params(params)
     rho = params.sinks.rho_crit
     mj = jeans_mass(rho, cooling.equilibrium_energy(rho)[0], params.hydro.gamma)
     return float(mj / params.sinks.min_mass)

@@ -19,18 +19,17 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import pandas as pd
 
 from clustertrace.core.errors import ClustertraceError, SnapshotError
+from clustertrace.core.snapshot import Snapshot
 from clustertrace.io.ctformat import read_snapshot, write_snapshot
-from clustertrace.core.snapshot import (ACCRETION_COLUMNS, CREATION_COLUMNS, MEMBER_COLUMNS,
-                                   EventLog, Snapshot)
 
+from .events import EventRecorder
 from .integrator import Integrator
 from .params import ParameterError, SimParams
 from .state import State
 
-__all__ = ["EventRecorder", "ResumePoint", "RunError", "RunResult", "SimProgress",
+__all__ = ["ResumePoint", "RunError", "RunResult", "SimProgress",
            "check_problem", "find_resume_point", "find_runs", "find_snapshots", "load_run",
            "load_state", "run", "run_physics", "snapshot_name", "state_snapshot"]
 
@@ -80,101 +79,6 @@ def _run_error(template, **values) -> RunError:
     python, cli = (template.format(**OPTION_NAMES[style], **values)
                    for style in ("python", "cli"))
     return RunError(python, cli)
-
-
-# ------------------------------------------------------------------ events
-class EventRecorder:
-    """Collects sink events during a run; one `EventLog` per output interval.
-
-    Hooks (the sink module) append events with `accretion` and `creation`;
-    `run` calls `flush` at every output time and stores the log in that
-    snapshot, so each file holds the events of (previous output, its time].
-
-    Parameters
-    ----------
-    t_start : float
-        Start of the first interval [Myr]; ``-inf`` for a run's first log.
-    """
-
-    def __init__(self, t_start=-np.inf):
-        self.t_start = float(t_start)
-        self._acc: list[pd.DataFrame] = []
-        self._cre: list[dict] = []
-        self._mem: list[pd.DataFrame] = []
-
-    def accretion(self, time, gas_id, sink_id, pos, vel, mass):
-        """Log accreted gas particles.
-
-        Parameters
-        ----------
-        time : float
-            Accretion time [Myr].
-        gas_id : (K,) array_like of int
-            Accreted gas ids.
-        sink_id : (K,) array_like of int or int
-            The accreting sink of each.
-        pos, vel : (K, 3) array_like
-            Gas position [pc] and velocity [pc/Myr] just before accretion.
-        mass : (K,) array_like
-            Gas masses [Msun].
-        """
-        gid = np.asarray(gas_id, dtype=np.int64).reshape(-1)
-        k = len(gid)
-        pos = np.asarray(pos, float).reshape(k, 3)
-        vel = np.asarray(vel, float).reshape(k, 3)
-        self._acc.append(pd.DataFrame({
-            "gas_id": gid, "sink_id": np.broadcast_to(np.asarray(sink_id, np.int64), (k,)),
-            "time": np.full(k, float(time)), "x": pos[:, 0], "y": pos[:, 1],
-            "z": pos[:, 2], "vx": vel[:, 0], "vy": vel[:, 1], "vz": vel[:, 2],
-            "mass": np.broadcast_to(np.asarray(mass, float), (k,))})[ACCRETION_COLUMNS])
-
-    def creation(self, time, sink_id, protosink_id, member_ids):
-        """Log a new sink.
-
-        Parameters
-        ----------
-        time : float
-            Creation time [Myr].
-        sink_id : int
-            The new sink's id.
-        protosink_id : int
-            Gas id of the particle the sink formed on; must be in ``member_ids``.
-        member_ids : array_like of int
-            Gas ids of every particle that went into the sink.
-        """
-        members = np.asarray(member_ids, dtype=np.int64).reshape(-1)
-        if int(protosink_id) not in set(members.tolist()):
-            raise ValueError(f"EventRecorder.creation: protosink {protosink_id} is not "
-                             f"among the members of sink {sink_id}")
-        self._cre.append({"sink_id": int(sink_id), "protosink_id": int(protosink_id),
-                          "time": float(time), "n_members": len(members)})
-        self._mem.append(pd.DataFrame({"sink_id": np.full(len(members), int(sink_id)),
-                                       "gas_id": members}))
-
-    @property
-    def n_pending(self) -> int:
-        """Number of events (accreted particles + new sinks) not yet flushed."""
-        return sum(len(a) for a in self._acc) + len(self._cre)
-
-    def reset(self, t_start):
-        """Drop pending events and start a new interval at ``t_start`` [Myr]."""
-        self.__init__(t_start)
-
-    def flush(self, t_end) -> EventLog:
-        """The log of (t_start, t_end]; the next interval starts at ``t_end``."""
-        acc = (pd.concat(self._acc, ignore_index=True) if self._acc
-               else EventLog().accretion)
-        cre = (pd.DataFrame(self._cre, columns=CREATION_COLUMNS) if self._cre
-               else EventLog().creation)
-        mem = (pd.concat(self._mem, ignore_index=True)[MEMBER_COLUMNS] if self._mem
-               else EventLog().creation_members)
-        log = EventLog(accretion=acc.astype({"gas_id": "int64", "sink_id": "int64"}),
-                       creation=cre.astype({"sink_id": "int64", "protosink_id": "int64",
-                                            "n_members": "int64"}),
-                       creation_members=mem.astype("int64"),
-                       t_start=self.t_start, t_end=float(t_end))
-        self.reset(t_end)
-        return log
 
 
 # ---------------------------------------------------------------- progress

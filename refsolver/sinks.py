@@ -25,27 +25,27 @@ after each completed smallest-bin substep.  In one call it
    ``add_sinks``) and reports every event through ``record(kind, **fields)``.
 
 `sink_timestep_limit` gives the timestep limits of gas near sinks and of
-sinks.  `SinkEventRecorder` collects the records into a
+sinks.  `refsolver.events.EventRecorder` collects the records into a
 `clustertrace.core.snapshot.EventLog`.  Units: clustertrace code units (pc, Msun,
 Myr, G = `clustertrace.core.units.G`).  See docs/sinks.md.
 """
 from __future__ import annotations
 
+import functools
 from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
-import pandas as pd
 from scipy.spatial import cKDTree
 
 from clustertrace.core import units as cu
-from clustertrace.core.snapshot import (ACCRETION_COLUMNS, CREATION_COLUMNS, MEMBER_COLUMNS,
-                                   EventLog)
 
+from . import particle_edits
+from .events import dispatch_record
 from .gravity import direct_gravity
 from .params import ParameterError, SimParams, SinkParams
 
-__all__ = ["SinkModule", "SinkStepReport", "ClumpEnergies", "SinkEventRecorder",
+__all__ = ["SinkModule", "SinkStepReport", "ClumpEnergies",
            "clump_energies", "acceleration_divergence", "rotational_energy_vector",
            "sink_timestep_limit", "remove_gas", "add_sinks", "GAS_FIELDS",
            "FAIL_REASONS"]
@@ -69,7 +69,7 @@ def remove_gas(state, mask):
     """Remove the gas particles where ``mask`` is True.
 
     The one place where `SinkModule` removes gas.  Delegates to
-    `refsolver.integrator.remove_gas`, which also filters the integrator's
+    `refsolver.particle_edits.remove_gas`, which also filters the integrator's
     per-particle memory (``g_`` arrays) and has the integrator re-index the
     hook's derivatives after the hook returns.
 
@@ -80,15 +80,13 @@ def remove_gas(state, mask):
     mask : (N,) ndarray of bool
         True for the particles to remove.
     """
-    from . import integrator
-
-    integrator.remove_gas(state, mask)
+    particle_edits.remove_gas(state, mask)
 
 
 def add_sinks(state, pos, vel, mass, ids, t_form, spin=None):
     """Append K sinks: the one place where `SinkModule` adds sinks.
 
-    Delegates to `refsolver.integrator.add_sinks` (same signature), which
+    Delegates to `refsolver.particle_edits.add_sinks` (same signature), which
     also extends the integrator's ``s_`` memory.
 
     Parameters
@@ -104,9 +102,7 @@ def add_sinks(state, pos, vel, mass, ids, t_form, spin=None):
     spin : (K, 3) array_like, optional
         Spins [Msun pc^2/Myr]; default 0.
     """
-    from . import integrator
-
-    integrator.add_sinks(state, pos, vel, mass, ids, t_form, spin=spin)
+    particle_edits.add_sinks(state, pos, vel, mass, ids, t_form, spin=spin)
 
 
 # ---------------------------------------------------------------------------
@@ -325,7 +321,7 @@ class SinkModule:
         `clustertrace.core.snapshot.ACCRETION_COLUMNS`) and once per new sink
         (``kind="creation"``: ``sink_id``, ``protosink_id``, ``time``,
         ``n_members``, ``member_ids`` and the sink's ``mass``, ``pos``,
-        ``vel``, ``spin``).  See `SinkEventRecorder`.
+        ``vel``, ``spin``); e.g. a `refsolver.events.EventRecorder`.
     remove_gas : callable, optional
         ``remove_gas(state, mask)`` removing the gas where ``mask`` is True;
         default `remove_gas` (the integrator's helper).
@@ -335,7 +331,7 @@ class SinkModule:
     active : {"auto", "all"}
         Which gas counts as active when the caller passes no mask:
         ``"auto"`` (default) the gas synchronised at ``state.t``
-        (`refsolver.integrator.synchronised`: integrated values, not
+        (`refsolver.timebins.synchronised`: integrated values, not
         predictions) once the integrator memory is initialised, else all;
         ``"all"``: all gas.
     thermal : {"u", "pressure"}
@@ -370,14 +366,14 @@ class SinkModule:
         self.last_rejections = []
 
     def attach(self, recorder):
-        """Send the records to a `refsolver.simulation.EventRecorder`.
+        """Send the records to ``recorder``: anything with ``accretion(time,
+        gas_id, sink_id, pos, vel, mass)`` and ``creation(time, sink_id,
+        protosink_id, member_ids)``, e.g. the run's
+        `refsolver.events.EventRecorder` (`refsolver.events.dispatch_record`).
 
-        Called by `refsolver.simulation.run` for hooks that have it; replaces
-        ``record`` by an adapter calling ``recorder.accretion(time, gas_id,
-        sink_id, pos, vel, mass)`` and ``recorder.creation(time, sink_id,
-        protosink_id, member_ids)``.
+        Called by `refsolver.simulation.run` for hooks that have it.
         """
-        self.record = _RecorderAdapter(recorder)
+        self.record = functools.partial(dispatch_record, recorder)
 
     # -- hook -----------------------------------------------------------------
     def __call__(self, state, derivs, t, active=None) -> SinkStepReport:
@@ -391,7 +387,7 @@ class SinkModule:
             Derivatives of the current gas (``acc``, ``rho``, ``h``, and
             ``pressure`` for ``thermal="pressure"``); arrays of length N.
             None: only accretion is done (creation needs accelerations).
-            Not used after the gas removal; `refsolver.integrator.remove_gas`
+            Not used after the gas removal; `refsolver.particle_edits.remove_gas`
             has the integrator re-index it once the hook returns.
         t : float
             Time [Myr] of the records and of ``t_form``.
@@ -410,7 +406,7 @@ class SinkModule:
             return report
         n = state.n_gas
         if active is None and self.active == "auto" and state.integrator.get("initialized"):
-            from .integrator import synchronised
+            from .timebins import synchronised
             active = synchronised(state)
         if active is not None:
             active = np.asarray(active, dtype=bool)
@@ -730,29 +726,6 @@ class SinkModule:
                     spin=sink["spin"].copy())
 
 
-class _RecorderAdapter:
-    """``record(kind, **fields)`` onto an EventRecorder's two methods."""
-
-    def __init__(self, recorder):
-        self.recorder = recorder
-
-    def __call__(self, kind, **f):
-        if kind == "accretion":
-            times = np.unique(f["time"])
-            for tt in times:  # one call per time (one in practice)
-                sel = f["time"] == tt
-                self.recorder.accretion(
-                    float(tt), f["gas_id"][sel], f["sink_id"][sel],
-                    np.column_stack([f["x"][sel], f["y"][sel], f["z"][sel]]),
-                    np.column_stack([f["vx"][sel], f["vy"][sel], f["vz"][sel]]),
-                    f["mass"][sel])
-        elif kind == "creation":
-            self.recorder.creation(f["time"], f["sink_id"], f["protosink_id"],
-                                   f["member_ids"])
-        else:
-            raise ValueError(f"unknown record kind {kind!r}")
-
-
 def _new_sink(state, i, members):
     """Mass, centre of mass, velocity and spin of the gas ``members`` (sorted
     indices, candidate ``i`` among them), relative to the candidate for
@@ -780,64 +753,6 @@ def _validate(p):
     for name in ("r_crit", "rho_crit", "min_mass", "override_factor"):
         if not getattr(p, name) >= 0:
             raise ParameterError(f"sinks.{name} must be >= 0, got {getattr(p, name)!r}")
-
-
-# ---------------------------------------------------------------------------
-# records -> EventLog
-# ---------------------------------------------------------------------------
-class SinkEventRecorder:
-    """Collects `SinkModule` records and turns them into an `EventLog`.
-
-    Use an instance as the ``record`` callback; `event_log` returns what
-    was recorded in (t_start, t_end] and `clear` drops it.
-    """
-
-    def __init__(self):
-        self.accretion = []
-        self.creation = []
-
-    def __call__(self, kind, **fields):
-        """Store one record (``kind`` "accretion" or "creation")."""
-        if kind == "accretion":
-            missing = set(ACCRETION_COLUMNS) - set(fields)
-            if missing:
-                raise ValueError(f"accretion record without {sorted(missing)}")
-            self.accretion.append({c: np.asarray(fields[c]) for c in ACCRETION_COLUMNS})
-        elif kind == "creation":
-            missing = set(CREATION_COLUMNS + ["member_ids"]) - set(fields)
-            if missing:
-                raise ValueError(f"creation record without {sorted(missing)}")
-            self.creation.append(dict(fields))
-        else:
-            raise ValueError(f"unknown record kind {kind!r}; expected 'accretion' or "
-                             "'creation'")
-
-    def clear(self):
-        """Forget everything recorded so far."""
-        self.accretion.clear()
-        self.creation.clear()
-
-    def event_log(self, t_start=-np.inf, t_end=np.inf) -> EventLog:
-        """The records as an `EventLog` covering (t_start, t_end] [Myr]."""
-        ints = {"gas_id": "int64", "sink_id": "int64"}
-        if self.accretion:
-            acc = pd.DataFrame({c: np.concatenate([r[c] for r in self.accretion])
-                                for c in ACCRETION_COLUMNS}).astype(ints)
-        else:
-            acc = EventLog().accretion
-        if self.creation:
-            cre = pd.DataFrame([{c: r[c] for c in CREATION_COLUMNS}
-                                for r in self.creation]).astype(
-                {"sink_id": "int64", "protosink_id": "int64", "n_members": "int64"})
-            mem = pd.DataFrame({
-                "sink_id": np.concatenate([np.full(len(r["member_ids"]), r["sink_id"],
-                                                   dtype=np.int64) for r in self.creation]),
-                "gas_id": np.concatenate([np.asarray(r["member_ids"], dtype=np.int64)
-                                          for r in self.creation])})[MEMBER_COLUMNS]
-        else:
-            cre, mem = EventLog().creation, EventLog().creation_members
-        return EventLog(accretion=acc, creation=cre, creation_members=mem,
-                        t_start=float(t_start), t_end=float(t_end))
 
 
 # ---------------------------------------------------------------------------

@@ -123,7 +123,7 @@ def scaled_sink_params(particle_mass, *, n_members=THESIS_N_MEMBERS, jeans_ratio
         ``jeans_ratio``.
     """
     params = thesis_params() if params is None else params
-    cooling = _cooling(params) if cooling is None else cooling
+    cooling = KoyamaInutsukaCooling.from_params(params) if cooling is None else cooling
     ratio = thesis_jeans_ratio(cooling, thesis_params()) if jeans_ratio is None else jeans_ratio
     target = ratio * n_members * particle_mass
     gamma = params.hydro.gamma
@@ -151,11 +151,6 @@ def scaled_sink_params(particle_mass, *, n_members=THESIS_N_MEMBERS, jeans_ratio
             "r_in": r_out * THESIS_R_IN / THESIS_R_OUT, "r_crit": r_out,
             "min_mass": n_members * particle_mass, "T_crit": T,
             "jeans_mass": float(mj(np.log(rho))[0]), "jeans_ratio": ratio}
-
-
-def _cooling(params):
-    return KoyamaInutsukaCooling(t_exp=params.cooling.t_exp, heating=params.cooling.heating,
-                                 gamma=params.hydro.gamma)
 
 
 # ------------------------------------------------------------------ geometry
@@ -365,7 +360,7 @@ def make_spiral(n=None, seed=1, **options):
     if n_members < 8:
         raise ParameterError(f"make_spiral: n_members must be >= 8, got {o['n_members']!r}")
     params = thesis_params(n_members=n_members)
-    cooling = _cooling(params)
+    cooling = KoyamaInutsukaCooling.from_params(params)
     sinks = scaled_sink_params(m, n_members=n_members, jeans_ratio=o["jeans_ratio"],
                                cooling=cooling, params=params)
     geo = spiral_geometry(o["R0"], o["shock_speed"])

@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from refsolver.cooling import KoyamaInutsukaCooling
-from refsolver.integrator import (Integrator, IntegratorError, add_sinks, remove_gas,
-                                  synchronised, timesteps)
+from refsolver.integrator import Integrator
+from refsolver.particle_edits import add_sinks, remove_gas
+from refsolver.timebins import IntegratorError, synchronised, timesteps
 from refsolver.params import ParameterError, SimParams
 from refsolver.state import State
 from simphysics import HarmonicPhysics, KeplerPhysics, SelfGravityPhysics, StaticHeatedGas

@@ -12,7 +12,8 @@ notice within a few of the front's steps.  Numbers are printed.
 import numpy as np
 import pytest
 
-from refsolver.integrator import Integrator, synchronised
+from refsolver.integrator import Integrator
+from refsolver.timebins import synchronised
 from refsolver.params import ParameterError, SimParams
 from refsolver.simulation import load_state, run
 from refsolver.state import Derivs, State

@@ -9,9 +9,11 @@ import numpy as np
 import pytest
 
 import clustertrace as ct
-from refsolver.integrator import add_sinks, remove_gas, synchronised
+from refsolver.particle_edits import add_sinks, remove_gas
+from refsolver.timebins import synchronised
 from refsolver.params import ParameterError, SimParams
-from refsolver.simulation import (EventRecorder, RunError, find_snapshots, load_state,
+from refsolver.events import EventRecorder
+from refsolver.simulation import (RunError, find_snapshots, load_state,
                                   run)
 from refsolver.state import State
 from simphysics import HarmonicPhysics, SelfGravityPhysics

@@ -6,7 +6,8 @@ import pytest
 from clustertrace.core import units as cu
 from refsolver import direct_gravity, sph_density
 from refsolver.params import ParameterError, SimParams, SinkParams
-from refsolver.sinks import (SinkEventRecorder, SinkModule, acceleration_divergence,
+from refsolver.events import EventRecorder
+from refsolver.sinks import (SinkModule, acceleration_divergence,
                              clump_energies, rotational_energy_vector,
                              sink_timestep_limit)
 from refsolver.state import Derivs, State
@@ -88,7 +89,7 @@ def test_cold_clump_forms_one_sink_and_conserves(rng, case):
     proto = st.id[np.argmax(d.rho)]
     before = totals(st)
     ids0 = st.id.copy()
-    rec = SinkEventRecorder()
+    rec = EventRecorder()
     mod = SinkModule(sink_params(), G, record=rec)
     report = mod(st, d, 0.37)
 
@@ -375,7 +376,7 @@ def test_accretion_conserves_mass_momentum_angular_momentum():
                sink_mass=smass, sink_spin=rng.normal(size=(ns, 3)),
                sink_id=np.arange(1001, 1001 + ns), sink_t_form=np.zeros(ns))
     before = totals(st)
-    rec = SinkEventRecorder()
+    rec = EventRecorder()
     report = SinkModule(sink_params(), G, record=rec)(st, None, 2.0)
     assert 50 < report.n_accreted < ng
     after = totals(st)
@@ -400,7 +401,7 @@ def test_records_complete_every_removed_id_once(rng):
                sink_spin=[[0.0, 0, 0]], sink_id=[900], sink_t_form=[0.0])
     d = derivs_for(st)
     ids0 = st.id.copy()
-    rec = SinkEventRecorder()
+    rec = EventRecorder()
     report = SinkModule(sink_params(), G, record=rec)(st, d, 3.0)
     assert report.n_created == 1 and report.n_accreted == 40
     log = rec.event_log(2.9, 3.0)
@@ -465,7 +466,7 @@ def test_attach_to_simulation_event_recorder(rng):
     simulation = pytest.importorskip("refsolver.simulation")
     st = clump_state(rng, n=200, background=0)
     d = derivs_for(st)
-    rec = simulation.EventRecorder()
+    rec = EventRecorder()
     mod = SinkModule(sink_params(), G)
     mod.attach(rec)
     mod(st, d, 1.0)
@@ -565,7 +566,7 @@ def test_collapsing_sphere_through_the_integrator():
     p.gravity.method, p.gravity.sink_softening = "direct", 0.02
     p.integrator.dt_max = 0.05
     p.sinks = sink_params(rho_crit=2000.0, r_out=0.08, r_in=0.03, r_crit=0.08)
-    rec = SinkEventRecorder()
+    rec = EventRecorder()
     mod = SinkModule(p.sinks, G, record=rec)
     worst = np.zeros(3)
 

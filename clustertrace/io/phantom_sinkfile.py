@@ -33,6 +33,7 @@ import numpy as np
 import pandas as pd
 
 from ..core.errors import SnapshotError
+from ..core.hermite import sample_track
 from .fortran import CGSUnits
 
 SINK_TRACK_COLUMNS = ["sink_id", "time", "x", "y", "z", "vx", "vy", "vz", "mass",
@@ -273,18 +274,6 @@ def interpolate_tracks(tracks, sink_id, times):
     t = tr["time"].to_numpy()
     p = tr[["x", "y", "z"]].to_numpy()
     v = tr[["vx", "vy", "vz"]].to_numpy()
-    times = np.asarray(times, dtype=float)
     if len(t) == 0:
         raise ValueError(f"no samples of sink {sink_id}")
-    if len(t) == 1:
-        return np.repeat(p[:1], len(times), axis=0)
-    tc = np.clip(times, t[0], t[-1])
-    i = np.clip(np.searchsorted(t, tc, side="right") - 1, 0, len(t) - 2)
-    h = t[i + 1] - t[i]
-    s = ((tc - t[i]) / h)[:, None]
-    h = h[:, None]
-    h00 = 2 * s**3 - 3 * s**2 + 1
-    h10 = s**3 - 2 * s**2 + s
-    h01 = -2 * s**3 + 3 * s**2
-    h11 = s**3 - s**2
-    return h00 * p[i] + h10 * h * v[i] + h01 * p[i + 1] + h11 * h * v[i + 1]
+    return sample_track(t, p, v, times)
