@@ -61,7 +61,7 @@ from .params import ParameterError
 from .presets import (THESIS_N_MEMBERS, THESIS_PARTICLE_MASS, THESIS_R_IN, THESIS_R_OUT,
                       jeans_mass, number_density, thesis_jeans_ratio, thesis_params,
                       uniform_sphere_density)
-from .problems import Problem
+from .problem_base import Problem
 from .sph import sph_density
 from .state import State
 
@@ -334,7 +334,7 @@ def make_spiral(n=None, seed=1, **options):
 
     Returns
     -------
-    refsolver.problems.Problem
+    refsolver.problem_base.Problem
         ``name`` "spiral" (the `refsolver.problems` registry name),
         ``state`` (t = 0; SPH rho and h filled),
         ``params`` (`thesis_params` with the scaled sink parameters, cooling,

@@ -1,7 +1,8 @@
 """The layers of docs/architecture.md, read from the source's imports.
 
 Every ``import`` and ``from ... import`` of our four packages (at module level
-and inside functions alike) is an arrow; the test fails on an arrow that
+and inside functions alike), and every ``importlib.import_module("...")`` of
+a literal name, is an arrow; the test fails on an arrow that
 points up a layer, on any import cycle, on an analysis module other than
 `clustertrace.gravity` importing the solver, and on a private name (``_x``)
 imported from another module.  Two subprocess checks make sure the light
@@ -72,7 +73,14 @@ def _imports(mod, path):
     """(target module, imported name or None, line) of every import in ``mod``."""
     is_pkg = path.name == "__init__.py"
     for node in ast.walk(ast.parse(path.read_text(), str(path))):
-        if isinstance(node, ast.Import):
+        if (isinstance(node, ast.Call) and node.args
+                and getattr(node.func, "attr", getattr(node.func, "id", None)) == "import_module"
+                and isinstance(node.args[0], ast.Constant)
+                and isinstance(node.args[0].value, str)
+                and node.args[0].value.split(".")[0] in PACKAGES):
+            # importlib.import_module("refsolver.spiral"): an arrow like any other
+            yield _known(node.args[0].value), None, node.lineno
+        elif isinstance(node, ast.Import):
             for a in node.names:
                 if a.name.split(".")[0] in PACKAGES:
                     yield _known(a.name), None, node.lineno
@@ -120,6 +128,7 @@ def test_the_scan_sees_the_code():
             "workflows.pipeline", "figures.ch6"} <= set(MODULES)
     assert GRAPH.has_edge("clustertrace.finder", "clustertrace.core.units")
     assert GRAPH.has_edge("clustertrace.gravity", "refsolver")
+    assert GRAPH.has_edge("refsolver.problems", "refsolver.spiral")    # importlib
     assert GRAPH.number_of_edges() > 200
 
 

@@ -20,8 +20,9 @@ import numpy as np
 import pytest
 
 import refsolver
-from refsolver import problems as P
-from refsolver.problems import PROBLEMS, Problem, ProblemError, make_problem
+from refsolver import distributions as D
+from refsolver.problem_base import Problem, ProblemError
+from refsolver.problems import PROBLEMS, make_problem
 from refsolver.state import State
 
 import analytic as A
@@ -73,7 +74,7 @@ def test_h_is_hfact_times_spacing_of_the_intended_density(small, name):
     p = small[name]
     s = p.state
     if p.params.hydro.box is not None:
-        rho, h = P.periodic_density(s.pos, s.mass, p.params.hydro.box, h_guess=s.h)
+        rho, h = D.periodic_density(s.pos, s.mass, p.params.hydro.box, h_guess=s.h)
     else:
         rho, h, _, _ = refsolver.sph_density(s.pos, s.mass, s.h)
     ratio = np.median(s.h / h)
@@ -103,35 +104,35 @@ def _structure_factor_max(x, mmax):
 
 
 def test_glass_density_scatter_and_no_lattice():
-    x = P.glass_cube(4096, seed=2)
+    x = D.glass_cube(4096, seed=2)
     assert x.shape == (4096, 3) and np.all((x >= 0) & (x < 1))
-    rho, h = P.periodic_density(x, 1.0 / 4096, (1, 1, 1))
+    rho, h = D.periodic_density(x, 1.0 / 4096, (1, 1, 1))
     scatter = rho.std() / rho.mean()
     print(f"glass 4096: density scatter {100 * scatter:.3f} %, mean {rho.mean():.5f}")
     assert scatter < 0.006
     assert abs(rho.mean() - 1) < 0.003
     # a glass: no Bragg peak (a crystal would give S ~ N at its lattice vectors),
     # and suppressed large-scale power (S(k) << 1 at the smallest k)
-    smax, slow = _structure_factor_max(P.glass_cube(1000, seed=2), 14)
+    smax, slow = _structure_factor_max(D.glass_cube(1000, seed=2), 14)
     print(f"glass 1000: max S(k) = {smax:.1f} (crystal ~ 1000), max S at |m| <= 2: {slow:.2e}")
     assert smax < 60 and slow < 0.05
 
 
 def test_glass_is_deterministic_and_relaxed_from_halton():
-    a = P.glass_box(500, (1.0, 0.5, 0.5), seed=7)
-    np.testing.assert_array_equal(a, P.glass_box(500, (1.0, 0.5, 0.5), seed=7))
-    assert not np.array_equal(a, P.glass_box(500, (1.0, 0.5, 0.5), seed=8))
-    start = P.glass_box(500, (1.0, 0.5, 0.5), seed=7, n_iter=0)
-    rho0, _ = P.periodic_density(start, 1.0, (1.0, 0.5, 0.5))
-    rho1, _ = P.periodic_density(a, 1.0, (1.0, 0.5, 0.5))
+    a = D.glass_box(500, (1.0, 0.5, 0.5), seed=7)
+    np.testing.assert_array_equal(a, D.glass_box(500, (1.0, 0.5, 0.5), seed=7))
+    assert not np.array_equal(a, D.glass_box(500, (1.0, 0.5, 0.5), seed=8))
+    start = D.glass_box(500, (1.0, 0.5, 0.5), seed=7, n_iter=0)
+    rho0, _ = D.periodic_density(start, 1.0, (1.0, 0.5, 0.5))
+    rho1, _ = D.periodic_density(a, 1.0, (1.0, 0.5, 0.5))
     assert rho1.std() / rho1.mean() < 0.2 * rho0.std() / rho0.mean()
 
 
 def test_tiled_glass_is_seamless(monkeypatch):
-    monkeypatch.setattr(P, "GLASS_MAX_DIRECT", 3000)
-    x = P.uniform_box(6000, 1.0, seed=1)              # two tiles of 3000 along x
+    monkeypatch.setattr(D, "GLASS_MAX_DIRECT", 3000)
+    x = D.uniform_box(6000, 1.0, seed=1)              # two tiles of 3000 along x
     assert len(x) == 6000
-    rho, _ = P.periodic_density(x, 1.0 / 6000, (1, 1, 1))
+    rho, _ = D.periodic_density(x, 1.0 / 6000, (1, 1, 1))
     seam = np.minimum(np.abs(x[:, 0] - 0.5), np.minimum(x[:, 0], 1 - x[:, 0])) < 0.05
     assert rho.std() / rho.mean() < 0.006
     print(f"tiled glass: scatter {100 * rho.std() / rho.mean():.3f} %, seam / rest density "
@@ -141,17 +142,17 @@ def test_tiled_glass_is_seamless(monkeypatch):
 
 @pytest.mark.parametrize("dist,limit", [("fcc", 0.02), ("cubic", 0.02)])
 def test_jittered_lattice_scatter(dist, limit):
-    x = P.uniform_box(4000, 1.0, seed=1, distribution=dist, jitter=0.1)
-    rho, _ = P.periodic_density(x, 1.0 / len(x), (1, 1, 1))
+    x = D.uniform_box(4000, 1.0, seed=1, distribution=dist, jitter=0.1)
+    rho, _ = D.periodic_density(x, 1.0 / len(x), (1, 1, 1))
     print(f"{dist} + 0.1 jitter: N = {len(x)}, scatter {100 * rho.std() / rho.mean():.3f} %")
     assert rho.std() / rho.mean() < limit
-    exact = P.lattice_box(4000, 1.0, kind=dist)
-    rho_e, _ = P.periodic_density(exact, 1.0 / len(exact), (1, 1, 1))
+    exact = D.lattice_box(4000, 1.0, kind=dist)
+    rho_e, _ = D.periodic_density(exact, 1.0 / len(exact), (1, 1, 1))
     assert rho_e.std() / rho_e.mean() < 1e-6
 
 
 def test_uniform_sphere_exact_count_and_profile():
-    x = P.uniform_sphere(3000, 2.0, seed=1)
+    x = D.uniform_sphere(3000, 2.0, seed=1)
     r = np.linalg.norm(x, axis=1)
     assert len(x) == 3000 and r.max() < 2.0
     lag = A.lagrangian_radius(x, np.ones(3000), [0.25, 0.5, 0.75], centre=(0, 0, 0))
@@ -160,7 +161,7 @@ def test_uniform_sphere_exact_count_and_profile():
 
 def test_glass_box_too_thin():
     with pytest.raises(ProblemError, match="too small for a periodic glass"):
-        P.glass_box(1000, (1.0, 0.05, 0.05))
+        D.glass_box(1000, (1.0, 0.05, 0.05))
 
 
 # --------------------------------------------------------------- sod
@@ -168,7 +169,7 @@ def test_glass_box_too_thin():
 def test_sod_density_ratio_away_from_interfaces(dist):
     p = make_problem("sod", 10000, distribution=dist)
     s, info = p.state, p.info
-    rho, h = P.periodic_density(s.pos, s.mass, info["box"], h_guess=s.h)
+    rho, h = D.periodic_density(s.pos, s.mass, info["box"], h_guess=s.h)
     x = s.pos[:, 0]
     far = (np.abs(x - 0.5) > 4 * h) & (np.abs(x - 1.5) > 4 * h)
     left = far & (x > 0.5) & (x < 1.5)
@@ -350,5 +351,5 @@ def test_spiral_is_lazy(monkeypatch):
     assert isinstance(make_problem("spiral", 300, seed=5, arm_pitch=15.0), Problem)
     assert seen == {"n": 300, "seed": 5, "arm_pitch": 15.0}
     fake.make_spiral = lambda **kw: "not a problem"
-    with pytest.raises(ProblemError, match="expected refsolver.problems.Problem"):
+    with pytest.raises(ProblemError, match="expected refsolver.problem_base.Problem"):
         make_problem("spiral")

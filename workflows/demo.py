@@ -107,7 +107,7 @@ def demo_problem(quick=False, t_end=None):
 
     Returns
     -------
-    refsolver.problems.Problem
+    refsolver.problem_base.Problem
     """
     from refsolver.spiral import make_spiral
     options = dict(DEMO_RUNS["quick" if quick else "full"]["options"])
@@ -130,7 +130,7 @@ def simulate(folder, problem, *, progress=True) -> SimSummary:
     ----------
     folder : str
         Snapshot folder (created).
-    problem : refsolver.problems.Problem
+    problem : refsolver.problem_base.Problem
         The problem; its parameters are the run's.
     progress : bool
         Progress bar on stderr.
