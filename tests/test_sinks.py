@@ -7,9 +7,9 @@ from clustertrace.core import units as cu
 from refsolver import direct_gravity, sph_density
 from refsolver.params import ParameterError, SimParams, SinkParams
 from refsolver.events import EventRecorder
-from refsolver.sinks import (SinkModule, acceleration_divergence,
-                             clump_energies, rotational_energy_vector,
-                             sink_timestep_limit)
+from refsolver.sink_energies import (acceleration_divergence, clump_energies,
+                                     rotational_energy_vector)
+from refsolver.sinks import SinkModule, sink_timestep_limit
 from refsolver.state import Derivs, State
 
 G = cu.G
