@@ -41,8 +41,6 @@ from the smoothed memberships.  ``smooth_window`` = 2 is the thesis example
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 import warnings
 from dataclasses import dataclass, field
 
@@ -51,6 +49,7 @@ import numpy as np
 import pandas as pd
 
 from .finder import find_clusters
+from .core.atomic import atomic_path
 from .core.snapshot import Snapshot
 
 __all__ = ["trace", "trace_labels", "TraceResult", "EVENT_KINDS", "THESIS_EVENT_KINDS",
@@ -196,17 +195,8 @@ class TraceResult:
 
 
 def _atomic_write(path, writer, binary):
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=folder)
-    try:
-        with os.fdopen(fd, "wb" if binary else "w") as f:
-            writer(f)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_path(path) as tmp, open(tmp, "wb" if binary else "w") as f:
+        writer(f)
 
 
 # --------------------------------------------------------------------------

@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import html
 import os
-import tempfile
+
+from clustertrace.core.atomic import atomic_path
 
 
 def write_gallery(folder, entries, key_numbers, *, skipped=(), title="clustertrace gallery"):
@@ -54,8 +55,6 @@ th,td{{border:1px solid #ccc;padding:2px 8px;text-align:left}}</style></head>
 """
     os.makedirs(folder, exist_ok=True)
     path = os.path.join(folder, "index.html")
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=".html")
-    with os.fdopen(fd, "w") as fh:
+    with atomic_path(path, suffix=".html") as tmp, open(tmp, "w") as fh:
         fh.write(page)
-    os.replace(tmp, path)
     return path

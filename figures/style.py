@@ -8,13 +8,14 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 
 import matplotlib
 import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+
+from clustertrace.core.atomic import atomic_path  # noqa: E402
 
 STYLE = {
     "figure.figsize": (5.0, 4.0),
@@ -96,16 +97,9 @@ def save_figure(fig, path, provenance: dict):
     os.makedirs(folder, exist_ok=True)
     meta = {"Software": f"clustertrace {__version__}",
             "Description": json.dumps(provenance, sort_keys=True, default=str)}
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=".png")
-    os.close(fd)
     try:
-        with plt.rc_context(STYLE):
+        with atomic_path(path, suffix=".png") as tmp, plt.rc_context(STYLE):
             fig.savefig(tmp, format="png", metadata=meta)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     finally:
         plt.close(fig)
     return path

@@ -155,14 +155,15 @@ def test_mixed_folder_opens_each_file_with_its_own_reader(many, tmp_path):
     # opening any of them goes to its own reader
     assert {series[i].format for i in range(len(series))} == \
         {"clustertrace", "gadget-hdf5", "phantom"}
-    # a list or pattern naming the truncated file (or the notes) raises, naming it
+    # a list or pattern naming the truncated file (or the notes) raises, naming
+    # it with its reason (one error listing every unreadable member: #17)
     for bad in ("a011_cut.h5", "a010_notes.txt"):
-        with pytest.raises(ct.FormatError, match=bad + ".*known format"):
+        with pytest.raises(ct.SnapshotError, match=bad + ".*known format"):
             ct.open_series(names[:3] + [str(tmp_path / bad)])
-    with pytest.raises(ct.FormatError, match="a011_cut.h5"):
+    with pytest.raises(ct.SnapshotError, match="a011_cut.h5"):
         ct.open_series(str(tmp_path / "a011*"))
     # with format= given every file must be of it, as before
-    with pytest.raises(ct.FormatError, match="a005x.hdf5"):
+    with pytest.raises(ct.SnapshotError, match="a005x.hdf5"):
         ct.open_series(tmp_path, format="clustertrace")
 
 
@@ -187,7 +188,7 @@ def test_damaged_files_of_the_format(many, tmp_path):
     with h5py.File(paths[12], "r+") as f:
         f.attrs["time_unit"] = "Myr"
         f.attrs["format_version"] = 2
-    with pytest.raises(ct.FormatError, match=os.path.basename(paths[12])
+    with pytest.raises(ct.SnapshotError, match=os.path.basename(paths[12])
                        + r".*format_version"):
         ct.open_series(tmp_path)
     with h5py.File(paths[12], "r+") as f:

@@ -380,9 +380,13 @@ class SnapshotSeries(Sequence):
         What was read of each file (same order as ``paths``); by default only
         path and time are known.  ``series.entries[i]`` describes
         ``series[i]`` without opening it.
+    skipped : sequence of (str, str), optional
+        Files that looked like members of the series but could not be read,
+        with the reason, when the caller asked to skip them
+        (``open_series(..., skip_damaged=True)``); reported by summaries.
     """
 
-    def __init__(self, paths, opener, times, entries=None):
+    def __init__(self, paths, opener, times, entries=None, skipped=()):
         order = np.argsort(np.asarray(times, dtype=float), kind="stable")
         self.paths = [str(paths[i]) for i in order]
         self.times = np.asarray(times, dtype=float)[order]
@@ -393,6 +397,7 @@ class SnapshotSeries(Sequence):
                 raise ValueError(f"{len(entries)} entries for {len(self.paths)} paths")
             self.entries = [entries[i] for i in order]
         self._opener = opener
+        self.skipped = [(str(f), str(r)) for f, r in skipped]
         same = np.nonzero(np.diff(self.times) <= 0)[0]
         if len(same):
             i = int(same[0])
@@ -409,7 +414,7 @@ class SnapshotSeries(Sequence):
             idx = range(len(self))[i]
             return SnapshotSeries([self.paths[j] for j in idx], self._opener,
                                   [self.times[j] for j in idx],
-                                  [self.entries[j] for j in idx])
+                                  [self.entries[j] for j in idx], self.skipped)
         return self._opener(self.paths[i])
 
     def __repr__(self):

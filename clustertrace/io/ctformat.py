@@ -18,7 +18,6 @@ from __future__ import annotations
 import functools
 import json
 import os
-import tempfile
 
 import h5py
 from h5py import h5d
@@ -27,6 +26,7 @@ import pandas as pd
 import astropy.units as u
 
 from ..core import units as cu
+from ..core.atomic import atomic_path
 from ..core.errors import FormatError, SnapshotError
 from ..core.snapshot import (ACCRETION_COLUMNS, SCHEMAS, EventLog, ParticleSet,
                         SeriesEntry, Snapshot)
@@ -89,14 +89,9 @@ def write_snapshot(path, snapshot: Snapshot, *, events: EventLog | None = None,
         The path written.
     """
     path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
     if events is None and snapshot.has_events:
         events = snapshot.events
-    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".",
-                               suffix=".tmp", dir=folder)
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         with h5py.File(tmp, "w") as f:
             f.attrs["format"] = FORMAT_NAME
             f.attrs["format_version"] = FORMAT_VERSION
@@ -116,11 +111,6 @@ def write_snapshot(path, snapshot: Snapshot, *, events: EventLog | None = None,
                 since = events.t_start if events_since is None else events_since
                 f.attrs["events_since"] = float(since)
                 _write_events(f.create_group("events"), events)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     return path
 
 
