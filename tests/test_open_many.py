@@ -224,6 +224,7 @@ def _gadget(p, *, t=2.0, units="header", hub=1.0, nsink=3, n=20, nfiles=1):
         for t_, m in ((0, n), (4, nsink), (5, nsink)):
             g = f.create_group(f"PartType{t_}")
             g["Coordinates"] = np.zeros((m, 3))
+            g["Velocities"] = np.zeros((m, 3))
             g["Masses"] = np.ones(m, np.float32)
             g["ParticleIDs"] = np.arange(m, dtype=np.uint64) + 1 + 100 * t_
     return str(p)

@@ -126,3 +126,40 @@ def test_phantom_folder_with_a_bad_marker(tmp_path):
     s = ct.open_series(tmp_path, skip_damaged=True)
     assert [os.path.basename(p) for p in s.paths] == ["cluster_00076", "cluster_00078"]
     assert [os.path.basename(f) for f, _ in s.skipped] == ["cluster_00080"]
+
+
+# -------------------------------------------------------------------------
+# required columns: a damaged field name is an error, not a missing column
+# -------------------------------------------------------------------------
+GIZMO = os.path.join(SHARED_DATA, "gizmo", "snapshot_200_stars.hdf5")
+
+
+@pytest.mark.skipif(not os.path.exists(GIZMO), reason="../shared/data/gizmo absent")
+@pytest.mark.parametrize("damage", ["group", "dangling", "deleted"])
+def test_gizmo_velocities_that_do_not_read_as_a_dataset(tmp_path, damage):
+    import h5py
+    p = tmp_path / "snapshot_200_stars.hdf5"
+    shutil.copy(GIZMO, p)
+    with h5py.File(p, "r+") as f:
+        del f["PartType5/Velocities"]
+        if damage == "group":
+            f.create_group("PartType5/Velocities")
+        elif damage == "dangling":
+            f["PartType5/Velocities"] = h5py.SoftLink("/nowhere")
+    with pytest.raises(SnapshotError, match=r"PartType5/Velocities"):
+        ct.open_snapshot(p).sinks["vel"]
+
+
+@pytest.mark.skipif(not os.path.isdir(PHANTOM), reason="../shared/data/phantom-cluster absent")
+def test_phantom_damaged_position_tag(tmp_path):
+    """The issue's case: a corrupted tag 'x' removed all of pos silently."""
+    src = os.path.join(PHANTOM, "cluster_00080")
+    data = bytearray(open(src, "rb").read())
+    tag = b"x".ljust(16)
+    k = data.find(tag)
+    assert k > 0
+    data[k:k + 16] = b"q".ljust(16)            # still ASCII: reads as an unknown array
+    p = tmp_path / "cluster_00080"
+    p.write_bytes(bytes(data))
+    with pytest.raises(SnapshotError, match=r"array tags.*missing x"):
+        ct.open_snapshot(p, format="phantom")

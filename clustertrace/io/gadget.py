@@ -346,15 +346,26 @@ def _header_dict(hd):
     return out
 
 
-def _dataset_shapes(g):
+def _dataset_shapes(g, path):
     """Name -> shape (None for an empty dataspace) of the datasets among the
-    members of group ``g``, opening each member once."""
+    members of group ``g``, opening each member once.  A member that cannot
+    be opened is an error naming it (it might be a column: never dropped
+    silently); a member that is a group is not a column and is passed over."""
     out = {}
     for k in g:
-        oid = h5o.open(g.id, k.encode("utf-8", "surrogateescape"))
+        try:
+            oid = h5o.open(g.id, k.encode("utf-8", "surrogateescape"))
+        except (KeyError, RuntimeError, OSError, ValueError) as exc:
+            raise SnapshotError(path, f"{g.name}/{k}", f"a readable dataset; the "
+                                f"object cannot be opened ({exc})") from exc
         if isinstance(oid, h5d.DatasetID):
             out[k] = oid.shape
     return out
+
+
+#: Datasets every particle type of a GADGET-family file must have (masses:
+#: ``Masses`` or a non-zero ``MassTable`` entry, checked separately).
+REQUIRED = ("Coordinates", "Velocities")
 
 
 def _open_type(files, U, kind, t, mtab, meta, opened=None):
@@ -378,10 +389,14 @@ def _open_type(files, U, kind, t, mtab, meta, opened=None):
                         f"{p}: header counts {n_here} particles of type {t} but there is "
                         f"no /{grp} group (removed from the file); read as 0")
                 continue
-            shapes = _dataset_shapes(g)
+            shapes = _dataset_shapes(g, p)
             ds_names = list(shapes)
-            if "Coordinates" not in ds_names:
-                raise SnapshotError(p, f"/{grp}/Coordinates", "particle positions; missing")
+            for req in REQUIRED:
+                if req not in ds_names:
+                    what = "a group, not a dataset" if req in g else "missing"
+                    raise SnapshotError(p, f"/{grp}/{req}", f"particle "
+                                        f"{'positions' if req == 'Coordinates' else 'velocities'}"
+                                        f" (a required dataset); {what}")
             n = shapes["Coordinates"][0]
             if n != n_here:
                 raise SnapshotError(p, f"/{grp}/Coordinates", f"{n_here} rows "

@@ -129,6 +129,8 @@ def read_phantom(path, *, units=None) -> Snapshot:
                                 f"the sum of sub-block 1 lengths over {L.nblocks} MPI "
                                 f"block(s) ({n_gas}) to equal nparttot ({ntot})")
     tags = L.tags(1)
+    if n_gas:
+        _require(path, "gas (block 1)", tags, GAS_REQUIRED + (VEL_TAGS if L.full else ()))
     gas_plan = _gas_plan(path, L, tags, hdr)
 
     # -- sinks
@@ -143,6 +145,8 @@ def read_phantom(path, *, units=None) -> Snapshot:
             raise SnapshotError(path, "header 'nptmass' / block headers",
                                 f"{npt} sinks (nptmass); the sink sub-blocks hold {n_sink}")
     stags = L.tags(2)
+    if n_sink:
+        _require(path, "sinks (block 2)", stags, SINK_REQUIRED + (VEL_TAGS if L.full else ()))
     sink_plan = _sink_plan(stags)
 
     meta = {"code": "Phantom", "fileident": L.fileident, "full_dump": L.full,
@@ -165,6 +169,21 @@ def read_phantom(path, *, units=None) -> Snapshot:
                         source=path)
     return Snapshot(time, gas, sinks, units=U.describe(), meta=meta, path=path,
                     format=FORMAT_NAME)
+
+
+#: Arrays a Phantom dump must hold for each particle kind present (masses of
+#: gas come from the header's massoftype); velocities only in full dumps.
+GAS_REQUIRED = ("x", "y", "z", "h")
+SINK_REQUIRED = ("x", "y", "z", "m")
+VEL_TAGS = ("vx", "vy", "vz")
+
+
+def _require(path, where, tags, required):
+    missing = [t for t in required if t not in tags]
+    if missing:
+        raise SnapshotError(path, f"{where} array tags", f"the arrays "
+                            f"{', '.join(required)}; missing {', '.join(missing)} (tags "
+                            f"found: {', '.join(map(repr, tags)) or 'none'}; a damaged tag?)")
 
 
 def _gas_plan(path, L, tags, hdr):
