@@ -81,8 +81,13 @@ BUDGET_COLUMNS = ["pair", "t_start", "t_end", "sink_id", "new", "merged", "dm", 
 MERGER_COLUMNS = ["pair", "t_start", "t_end", "sink_id", "into", "mass", "flagged"]
 FORMATION_COLUMNS = ["sink_id", "snapshot", "t_form", "t_form_known", "protosink_id",
                      "m_first"]
-#: (particle, sink, sample) triples handled at once by `_rule_choice` (memory bound).
-_RULE_BLOCK = 1 << 18
+#: (particle, sink, sample) triples handled at once by `_rule_choice` (memory bound:
+#: about 150 bytes per triple in its temporaries).
+_RULE_BLOCK = 1 << 14
+#: (particle, sink, sample) triples per block of `assign_accretion`: the gas paths
+#: and closest approaches of one block of particles at a time (about 70 bytes per
+#: triple), so that its memory does not grow with the particles of an interval.
+_PAIR_BLOCK = 1 << 15
 #: Softening of the sinks' gravity on vanished gas (``vanished_path="sinks"``)
 #: [r_acc]: the gas is accreted before it gets this close, so the value hardly
 #: matters (0.05-1 changed the validation numbers by at most 0.5 % of the mass).
@@ -263,6 +268,19 @@ def find_mergers(a, b, match, *, mass_tol=0.05):
     return out
 
 
+#: Gas columns `assign_accretion` reads only for the accreted rows (released after).
+_HEAVY_GAS = ("pos", "vel", "mass", "rho")
+
+
+def _release_columns(pset, names):
+    """Free the loaded columns ``names`` of a file-backed ParticleSet (in-memory
+    sets keep theirs: they could not be read again)."""
+    if getattr(pset, "_loader", None) is not None:
+        for c in names:
+            if c in pset:
+                pset.release(c)
+
+
 def _merged(s):
     n = len(s)
     if "merged" in s:
@@ -436,15 +454,15 @@ def _rule_choice(ppos, pvel, spos, svel, smass, born, r_out, r_in, G, new=None,
         r = np.sqrt(np.einsum("ijkl,ijkl->ijk", dx, dx))
         with np.errstate(divide="ignore", invalid="ignore"):
             e = 0.5 * np.einsum("ijkl,ijkl->ijk", dv, dv) - G * smass[None] / r
-        jv = np.cross(dx, dv)
-        j2 = np.einsum("ijkl,ijkl->ijk", jv, jv)
         e = np.where(born[None], e, np.inf)
         inner = born[None] & (r < r_in[None, :, None])
         has_in = inner.any(axis=1)                                 # (n, K)
         s_in = np.argmin(np.where(inner, e, np.inf), axis=1)
         s_best = np.argmin(e, axis=1)                              # (n, K)
         ii, kk = np.meshgrid(np.arange(n), np.arange(K), indexing="ij")
-        rb, eb, jb = r[ii, s_best, kk], e[ii, s_best, kk], j2[ii, s_best, kk]
+        rb, eb = r[ii, s_best, kk], e[ii, s_best, kk]
+        jv = np.cross(dx[ii, s_best, kk], dv[ii, s_best, kk])     # only for the best sink
+        jb = np.einsum("ijk,ijk->ij", jv, jv)
         ok = ((rb < r_out[s_best]) & (eb < 0)
               & (jb < G * smass[s_best, kk] * r_out[s_best]))
         take = has_in | ok
@@ -463,10 +481,172 @@ def _rule_choice(ppos, pvel, spos, svel, smass, born, r_out, r_in, G, new=None,
     return sink, when
 
 
+def _pair_costs(ppos, pvel, spos, svel, smass, born, mb, rb, slack, dead, escale, w_bind,
+                G):
+    """Closest approach, candidacy and cost of each (particle, sink) pair of a block.
+
+    ``ppos, pvel`` (n, K, 3): the particles' paths; the sinks' paths as
+    `_sink_paths` gives them (``smass``/``born`` zeroed for merged sinks).
+    Returns ``q`` (n, nB): closest approach [r_acc]; ``cand`` (n, nB): the
+    sink passes within ``slack * r_acc`` and is live; ``cost`` (n, nB):
+    ``q^2 + w_bind * clip(e / (G M / r_acc), -10, 10)``, ``e`` the specific
+    energy of the particle relative to the sink at the closest approach (the
+    sink's mass there; a new sink's mass at B).  Per particle, independent of
+    the other particles of the block.
+    """
+    n, nB = len(ppos), len(mb)
+    d = np.linalg.norm(ppos[:, None, :, :] - spos[None, :, :, :], axis=3)   # (n, nB, K)
+    kmin = np.argmin(d, axis=2)
+    dmin = np.take_along_axis(d, kmin[:, :, None], axis=2)[:, :, 0]
+    del d
+    ar = np.arange(n)
+    q = dmin / rb[None, :]
+    cand = (q <= slack[None, :]) & ~dead[None, :]
+    rows = ar[:, None]
+    cols = np.arange(nB)[None, :]
+    dv = pvel[rows, kmin] - svel[cols, kmin]
+    m_at = np.where(born[cols, kmin], smass[cols, kmin], mb[None, :])
+    with np.errstate(divide="ignore"):
+        eb = (0.5 * np.sum(dv ** 2, axis=2)
+              - G * m_at / np.maximum(dmin, 1e-12 * rb[None, :]))
+    return q, cand, q**2 + w_bind * np.clip(eb / escale[None, :], -10, 10)
+
+
+def _capacitated_assignment(ei, ej, cost, cap, n, *, tol=1e-12):
+    """Minimum-cost assignment of particles to sinks of limited capacity.
+
+    Particle ``ei[e]`` may go to sink ``ej[e]`` at ``cost[e]`` (the candidate
+    pairs only, sorted by particle then sink); sink ``j`` takes at most
+    ``cap[j]`` particles, a particle at most one sink.  The answer has the
+    largest number of particles assigned and, among those, the least total
+    cost: the optimum of `_slot_assignment_dense` (one column per slot, a
+    large cost off the candidate pairs, `scipy.optimize.linear_sum_assignment`)
+    without its particles x slots matrix.
+
+    Successive shortest paths (min-cost flow) on the residual graph contracted
+    to the sinks: a path enters sink j with its cheapest unassigned candidate
+    (``entry``) and may move a particle assigned to k on to j at ``c_ij - c_ik``
+    (``W[k, j]``, the cheapest such move, kept in heaps); Bellman-Ford over
+    the sinks finds the cheapest path to a sink with room, which is applied;
+    until no unassigned particle can be placed.  Memory O(pairs + sinks^2),
+    time O(assigned x (sinks^2 x path length)).  ``tol``: improvements
+    smaller than it are ignored (round-off; costs are of order 1).
+
+    Returns
+    -------
+    (n,) ndarray of int64
+        Sink of each particle, -1 when unassigned.
+    """
+    import heapq
+
+    assign = np.full(n, -1, np.int64)
+    cap = np.asarray(cap, np.int64)
+    M = len(cap)
+    keep = cap[ej] > 0 if len(ej) else np.zeros(0, bool)
+    ei, ej, cost = ei[keep], ej[keep], np.asarray(cost, float)[keep]
+    if not len(ei):
+        return assign
+    pstart = np.searchsorted(ei, np.arange(n + 1))            # a particle's pairs
+    o = np.lexsort((ei, cost, ej))                            # per sink, cheapest first
+    s_part, s_cost = ei[o], cost[o]
+    sstart = np.searchsorted(ej[o], np.arange(M + 1))
+    ptr = sstart[:-1].copy()
+    entry = np.full(M, np.inf)
+    entry_p = np.full(M, -1, np.int64)
+
+    def advance(j):
+        p = ptr[j]
+        while p < sstart[j + 1] and assign[s_part[p]] >= 0:
+            p += 1
+        ptr[j] = p
+        if p < sstart[j + 1]:
+            entry[j], entry_p[j] = s_cost[p], s_part[p]
+        else:
+            entry[j], entry_p[j] = np.inf, -1
+
+    for j in range(M):
+        advance(j)
+    W = np.full((M, M), np.inf)
+    heaps = [dict() for _ in range(M)]          # heaps[k][j]: (c_ij - c_ik, i), i in k
+    load = np.zeros(M, np.int64)
+
+    def place(i, k):
+        assign[i] = k
+        a, b = pstart[i], pstart[i + 1]
+        ck = cost[a:b][ej[a:b] == k][0]
+        for j, c in zip(ej[a:b].tolist(), cost[a:b].tolist()):
+            if j != k:
+                heapq.heappush(heaps[k].setdefault(j, []), (c - ck, int(i)))
+
+    def refresh(k):
+        for j, h in heaps[k].items():
+            while h and assign[h[0][1]] != k:
+                heapq.heappop(h)
+            W[k, j] = h[0][0] if h else np.inf
+
+    ar = np.arange(M)
+    while True:
+        D = entry.copy()
+        pred = np.full(M, -1, np.int64)
+        for _ in range(M):
+            via = D[:, None] + W
+            k = np.argmin(via, axis=0)
+            best = via[k, ar]
+            better = best < D - tol
+            if not better.any():
+                break
+            D[better] = best[better]
+            pred[better] = k[better]
+        Dfree = np.where(load < cap, D, np.inf)
+        t = int(np.argmin(Dfree))
+        if not np.isfinite(Dfree[t]):
+            break
+        moves, j, seen = [], t, {t}
+        while pred[j] >= 0:
+            k = int(pred[j])
+            if k in seen:                                     # a negative cycle
+                raise RuntimeError("capacitated assignment: negative cycle in the "
+                                   "residual graph (round-off beyond tol)")
+            seen.add(k)
+            moves.append((heaps[k][j][0][1], j))
+            j = k
+        p = int(entry_p[j])
+        for i, to in moves:
+            place(i, to)
+        place(p, j)
+        load[t] += 1
+        a, b = pstart[p], pstart[p + 1]
+        for jj in ej[a:b].tolist():
+            advance(jj)
+        for k in seen:
+            refresh(k)
+    return assign
+
+
+def _slot_assignment_dense(ei, ej, cost, cap, n, big=1e6):
+    """The reference of `_capacitated_assignment`: one column per slot of each
+    sink, ``big`` off the candidate pairs, `linear_sum_assignment` on the dense
+    (particles x slots) matrix (the method before the streamed one; memory
+    8 n sum(cap) bytes, so for tests and small cases)."""
+    cap = np.asarray(cap, np.int64)
+    M = len(cap)
+    chosen = np.full(n, -1, np.int64)
+    slot_sink = np.repeat(np.arange(M), cap)
+    if not len(slot_sink) or not n:
+        return chosen
+    full = np.full((n, M), big)
+    full[ei, ej] = cost
+    C = full[:, slot_sink]
+    rows_, cols_ = linear_sum_assignment(C)
+    ok = C[rows_, cols_] < big
+    chosen[rows_[ok]] = slot_sink[cols_[ok]]
+    return chosen
+
+
 # ------------------------------------------------------------ accretion
 def assign_accretion(a, b, match, sink_ids_b, *, tol=0.05, tol_new=0.5, nsamp=33,
                      w_bind=0.1, w_rule=1.0, paths=None, vanished_path="sinks",
-                     absorbed=None, G=cu.G):
+                     absorbed=None, G=cu.G, release=False):
     """Assign the gas accreted between snapshots ``a`` and ``b`` to sinks of ``b``.
 
     Parameters
@@ -502,6 +682,11 @@ def assign_accretion(a, b, match, sink_ids_b, *, tol=0.05, tol_new=0.5, nsamp=33
         ``b`` accrete nothing.
     G : float
         Gravitational constant [pc^3 Msun^-1 Myr^-2].
+    release : bool
+        Free the file-backed gas columns ``pos, vel, mass, rho`` of ``a``
+        once read, and those of ``b`` when no gas vanished (they are read
+        again from the file if asked for): what `reconstruct` does while it
+        streams a series, so that one snapshot's columns at most are loaded.
 
     Returns
     -------
@@ -544,15 +729,28 @@ def assign_accretion(a, b, match, sink_ids_b, *, tol=0.05, tol_new=0.5, nsamp=33
     dt = t1 - t0
     nB = len(b.sinks)
     nf = len(new)                                  # flagged (frozen) first, then vanished
-    xp = np.concatenate([gb["pos"][new], ga["pos"][gone]])
-    mp = np.concatenate([gb["mass"][new], ga["mass"][gone]])
-    vel_p = np.concatenate([
-        gb["vel"][new] if "vel" in gb else np.zeros((nf, 3)),
-        ga["vel"][gone] if "vel" in ga else np.zeros((len(gone), 3))])
+    # the rows of the accreted gas, from a (vanished) first and then from b
+    # (flagged), so that with ``release`` one snapshot's columns at most are
+    # loaded at a time; a's are read only when gas vanished
+    ng = len(gone)
+    pick_a = {c: (ga[c][gone] if c in ("pos", "mass") or c in ga else None) if ng else None
+              for c in _HEAVY_GAS}
+    if release:
+        _release_columns(ga, _HEAVY_GAS)
+    pick_b = {c: gb[c][new] if c in ("pos", "mass") or c in gb else None for c in _HEAVY_GAS}
+    if release and not ng:
+        # gas is flagged, not removed (Phantom, sphNG): the next interval will not
+        # read these rows of b again (it reloads them if it does)
+        _release_columns(gb, _HEAVY_GAS)
+
+    def stack(c, shape, fill):
+        return np.concatenate([pick_b[c] if pick_b[c] is not None else np.full(
+            (nf,) + shape, fill), pick_a[c] if pick_a[c] is not None else np.full(
+            (ng,) + shape, fill)])
+    xp, mp = stack("pos", (3,), np.nan), stack("mass", (), np.nan)
+    vel_p, rho_p = stack("vel", (3,), 0.0), stack("rho", (), np.nan)
+    del pick_a, pick_b
     gid = np.concatenate([idb[new], ida[gone]]).astype(np.int64)
-    rho_p = np.concatenate([
-        gb["rho"][new] if "rho" in gb else np.full(nf, np.nan),
-        ga["rho"][gone] if "rho" in ga else np.full(len(gone), np.nan)])
     acc = pd.DataFrame({"gas_id": gid,
                         "sink_id": np.full(len(gid), -1, np.int64),
                         "t_start": t0, "t_end": t1, "mass": mp,
@@ -570,36 +768,46 @@ def assign_accretion(a, b, match, sink_ids_b, *, tol=0.05, tol_new=0.5, nsamp=33
     spos, svel, smass, born = _sink_paths(a, b, match, s, paths)
     smass[dead] = 0.0
     born[dead] = False
-    # Flagged particles are frozen where they were accreted; vanished ones
-    # are last seen in a and move on as ``vanished_path`` says.
-    ppos, pvel = _gas_paths(xp, vel_p, nf, s, dt, vanished_path, spos, smass,
-                            _SOFTENING * rb, G)
-    # closest approach of each particle to each sink and the sample where it is
-    dmin = np.empty((len(gid), nB))
-    kmin = np.empty((len(gid), nB), np.int64)
-    for j in range(nB):
-        d = np.linalg.norm(ppos - spos[j][None, :, :], axis=2)      # (N, K)
-        kmin[:, j] = np.argmin(d, axis=1)
-        dmin[:, j] = d[np.arange(len(gid)), kmin[:, j]]
-    q = dmin / rb[None, :]
+    # Streamed over blocks of particles: the paths (flagged particles frozen
+    # where they were accreted; vanished ones last seen in a, moving on as
+    # ``vanished_path`` says), the closest approaches and the costs of one
+    # block at a time; only the candidate pairs (particle, sink) are kept, and
+    # the budget-constrained assignment runs on them (`_capacitated_assignment`),
+    # never on a particles x slots matrix.
+    N = len(gid)
     slack = np.where(old, 1.0 + tol, 1.0 + tol_new)
-    cand = (q <= slack[None, :]) & ~dead[None, :]
-    # binding: specific energy of the particle relative to the sink at the
-    # closest approach (the sink's mass there; a new sink's mass at B)
-    rows = np.arange(len(gid))[:, None]
-    cols = np.arange(nB)[None, :]
-    dv = pvel[rows, kmin] - svel[cols, kmin]
-    m_at = np.where(born[cols, kmin], smass[cols, kmin], mb[None, :])
-    with np.errstate(divide="ignore"):
-        eb = (0.5 * np.sum(dv ** 2, axis=2)
-              - G * m_at / np.maximum(dmin, 1e-12 * rb[None, :]))
-    escale = np.maximum(G * mb[None, :] / rb[None, :], 1e-300)
-    cost_pair = q**2 + w_bind * np.clip(eb / escale, -10, 10)
-    if w_rule:
-        rule, _ = _rule_choice(ppos, pvel, spos, svel, smass, born, rb * (1.0 + tol),
-                               r_in, G, new=~old & ~dead, r_new=rb * (1.0 + tol_new))
-        hit = rule >= 0
-        cost_pair[np.nonzero(hit)[0], rule[hit]] -= w_rule
+    escale = np.maximum(G * mb / rb, 1e-300)
+    r_out, r_new, soft = rb * (1.0 + tol), rb * (1.0 + tol_new), _SOFTENING * rb
+    qmin, wsum = np.empty(N), np.empty(N)
+    ncand = np.zeros(N, np.int64)
+    n_cand_sink = np.zeros(nB, np.int64)
+    pairs = []                                     # per block: (i, j, cost, q, w)
+    step = max(1, _PAIR_BLOCK // (nB * nsamp))
+    for c0 in range(0, N, step):
+        c1 = min(N, c0 + step)
+        ppos, pvel = _gas_paths(xp[c0:c1], vel_p[c0:c1], min(max(nf - c0, 0), c1 - c0), s,
+                                dt, vanished_path, spos, smass, soft, G)
+        q, cand, cost_pair = _pair_costs(ppos, pvel, spos, svel, smass, born, mb, rb, slack,
+                                         dead, escale, w_bind, G)
+        if w_rule:
+            # the rule picks a sink within r_in, r_out or r_new of the path: a
+            # candidate, so particles without candidates are left out
+            some = np.nonzero(cand.any(axis=1))[0]
+            rule, _ = _rule_choice(ppos[some], pvel[some], spos, svel, smass, born, r_out,
+                                   r_in, G, new=~old & ~dead, r_new=r_new)
+            hit = rule >= 0
+            cost_pair[some[hit], rule[hit]] -= w_rule
+        del ppos, pvel
+        w = np.where(cand, np.exp(-q**2 / (2 * 0.25**2)), 0.0)
+        wsum[c0:c1] = w.sum(axis=1)
+        qmin[c0:c1] = q.min(axis=1)
+        ncand[c0:c1] = cand.sum(axis=1)
+        n_cand_sink += cand.sum(axis=0)
+        ii, jj = np.nonzero(cand)                  # row-major: sorted by (particle, sink)
+        pairs.append((ii + c0, jj, cost_pair[ii, jj], q[ii, jj], w[ii, jj]))
+        del q, cand, cost_pair, w
+    e_i, e_j, e_cost, e_q, e_w = (np.concatenate([p[k] for p in pairs]) for k in range(5))
+    del pairs
     # slots from the mass budget
     dm = mb.copy()
     if old.any():
@@ -609,32 +817,27 @@ def assign_accretion(a, b, match, sink_ids_b, *, tol=0.05, tol_new=0.5, nsamp=33
     equal = np.allclose(mp, mref, rtol=1e-6)
     nslots = np.clip(np.rint(dm / mref), 0, None).astype(int)
     # a sink cannot take more slots than candidates; no budget -> no slot
-    nslots = np.minimum(nslots, cand.sum(axis=0))
-    slot_sink = np.repeat(np.arange(nB), nslots)
-    big = 1e6
-    if len(slot_sink):
-        C = np.where(cand[:, slot_sink], cost_pair[:, slot_sink], big)
-        rows_, cols_ = linear_sum_assignment(C)
-        ok = C[rows_, cols_] < big
-        chosen = np.full(len(gid), -1)
-        chosen[rows_[ok]] = slot_sink[cols_[ok]]
-    else:
-        chosen = np.full(len(gid), -1)
+    nslots = np.minimum(nslots, n_cand_sink)
+    chosen = _capacitated_assignment(e_i, e_j, e_cost, nslots, N)
     # particles with candidates but no slot left (unequal masses, budget noise):
     # give them to their best candidate so the table says where they most likely went
     if not equal:
-        rest = (chosen < 0) & cand.any(axis=1)
-        chosen[rest] = np.argmin(np.where(cand[rest], cost_pair[rest], np.inf), axis=1)
-    w = np.where(cand, np.exp(-q**2 / (2 * 0.25**2)), 0.0)
-    wsum = w.sum(axis=1)
+        o = np.lexsort((e_j, e_cost, e_i))         # per particle: cheapest, lowest sink
+        first = o[np.r_[True, e_i[o][1:] != e_i[o][:-1]]] if len(o) else o
+        best = np.full(N, -1, np.int64)
+        best[e_i[first]] = e_j[first]
+        rest = (chosen < 0) & (ncand > 0)
+        chosen[rest] = best[rest]
     has = chosen >= 0
-    conf = np.zeros(len(gid))
-    conf[has] = w[has, chosen[has]] / np.where(wsum[has] > 0, wsum[has], 1)
-    ncand = cand.sum(axis=1)
+    # the chosen pair's row among the candidate pairs (sorted by particle, sink)
+    k = np.searchsorted(e_i * nB + e_j, np.nonzero(has)[0] * nB + chosen[has])
+    conf = np.zeros(N)
+    conf[has] = e_w[k] / np.where(wsum[has] > 0, wsum[has], 1)
     conf[has & (ncand == 1)] = 1.0
+    d_over = qmin.copy()
+    d_over[has] = e_q[k]
     acc["sink_id"] = np.where(has, sink_ids_b[np.maximum(chosen, 0)], -1)
-    acc["d_over_racc"] = np.where(has, q[np.arange(len(gid)), np.maximum(chosen, 0)],
-                                  q.min(axis=1))
+    acc["d_over_racc"] = d_over
     acc["n_candidates"] = ncand
     acc["confidence"] = conf
     return acc[ACCRETION_COLUMNS], _budget(a, b, match, sink_ids_b, acc, absorbed)
@@ -797,19 +1000,19 @@ def reconstruct(series, *, tol=0.05, pos_tol=3.0, nsamp=33, sink_tracks=None,
                 absorbed[j] += m
         acc, bud = assign_accretion(prev, cur, match, ids, tol=tol, nsamp=nsamp,
                                     paths=paths, vanished_path=vanished_path,
-                                    absorbed=absorbed, **assign_kwargs)
+                                    absorbed=absorbed, release=True, **assign_kwargs)
         bud.insert(0, "pair", k - 1)
-        accs.append(acc)
+        accs.append({c: acc[c].to_numpy(copy=True) for c in ACCRETION_COLUMNS})
         budgets.append(bud)
         for j in np.nonzero((match < 0) & ~_merged(cur.sinks))[0]:
             formation.append(_formation_row(prev, cur, j, ids[j], k, acc))
+        del acc
         sink_rows += [(k, j, int(ids[j])) for j in range(len(cur.sinks))]
         prev, prev_ids = cur, ids
     return Reconstruction(
         sinks=pd.DataFrame(sink_rows, columns=["snapshot", "row", "sink_id"]),
         formation=pd.DataFrame(formation, columns=FORMATION_COLUMNS),
-        accretion=pd.concat(accs, ignore_index=True) if accs else
-        pd.DataFrame(columns=ACCRETION_COLUMNS),
+        accretion=_concat_columns(accs),
         budget=pd.concat(budgets, ignore_index=True) if budgets else
         pd.DataFrame(columns=BUDGET_COLUMNS),
         mergers=pd.DataFrame(mergers, columns=MERGER_COLUMNS),
@@ -818,6 +1021,17 @@ def reconstruct(series, *, tol=0.05, pos_tol=3.0, nsamp=33, sink_tracks=None,
               {"rows_tied": sink_tracks.n_tied, "rows_untied": sink_tracks.n_untied},
               "vanished_path": vanished_path,
               "paths": _paths_of(snaps) if n < 1000 else None})
+
+
+def _concat_columns(pieces):
+    """The accretion table from per-pair dicts of columns, one column at a time
+    (each column's pieces freed once joined: the table is not held twice)."""
+    if not pieces:
+        return pd.DataFrame(columns=ACCRETION_COLUMNS)
+    cols = {}
+    for c in ACCRETION_COLUMNS:
+        cols[c] = np.concatenate([p.pop(c) for p in pieces])
+    return pd.DataFrame(cols, columns=ACCRETION_COLUMNS, copy=False)
 
 
 def _chain_ids(match, prev_ids, next_id):
