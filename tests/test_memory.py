@@ -169,3 +169,43 @@ def test_scatter_t0_rows_are_those_of_the_full_table(small_series):
     logn, y = np.log10(full["n"].to_numpy()), full["y"].to_numpy()
     H, _, _ = np.histogram2d(y, logn, bins=(160, 120), weights=full["mass"].to_numpy())
     assert np.array_equal(np.sort(cities["mass"].to_numpy()), np.sort(H[H > 0]))
+
+
+# ---------------------------------------------------------------------------
+# the reconstructed history (Phantom dumps without logs) at a sparse cadence
+# ---------------------------------------------------------------------------
+#: Bytes per gas particle of the columns `clustertrace.reconstruct` reads: id,
+#: pos, vel, mass, rho (8 + 24 + 24 + 8 + 8) and the accreted flag (1).
+RECONSTRUCT_COLUMN_BYTES = 73
+
+
+def test_reconstruction_of_a_crowded_interval_stays_within_a_few_columns(tmp_path):
+    """One interval in which 8,000 of 50,000 gas particles were accreted by 12
+    sinks whose radii overlap (what a sparse cadence gives; files in our
+    format, gas flagged as in Phantom dumps): the peak of the arrays the
+    reconstruction allocates (tracemalloc: numpy's allocations, the files'
+    columns included) stays below `LIMIT` times one snapshot's columns it
+    reads.  Measured 1.8 x; the dense (particles x slots) assignment matrix
+    it replaced alone was 8,000 x 7,600 doubles (486 MB, 130 x)."""
+    import tracemalloc
+
+    from clustertrace.io.ctformat import write_snapshot
+    from clustertrace.reconstruct import reconstruct
+    from test_reconstruct import crowded_interval
+
+    n_gas = 50_000
+    for k, snap in enumerate(crowded_interval(n_gas=n_gas, n_sinks=12, n_acc=8_000)):
+        write_snapshot(tmp_path / f"crowded_{k:03d}.h5", snap)
+    series = ct.open_series(str(tmp_path))
+    need = RECONSTRUCT_COLUMN_BYTES * n_gas
+    tracemalloc.start()
+    try:
+        r = reconstruct(series)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    acc = r.accretion
+    assert len(acc) == 8_000 and (acc["n_candidates"] >= 2).mean() > 0.3
+    assert (acc["sink_id"] >= 0).mean() > 0.9
+    assert peak < LIMIT * need, (f"reconstruction peak {peak / 2**20:.1f} MiB = "
+                                 f"{peak / need:.2f} x one snapshot's columns")

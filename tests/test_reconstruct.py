@@ -387,3 +387,120 @@ def test_sink_that_vanishes_is_merged_into_the_one_that_took_its_mass():
     assert r.mergers[["sink_id", "into", "flagged"]].values.tolist() == [[2, 1, False]]
     b = r.budget.set_index("sink_id")
     assert b.loc[1, "absorbed"] == pytest.approx(0.5) and b.loc[1, "n_expected"] == 0
+
+
+# ------------------------------------------- streamed assignment (issue #16)
+def crowded_interval(n_gas=50_000, n_sinks=12, n_acc=8_000, seed=3, dt=0.25):
+    """Two snapshots of a crowded interval, as a sparse cadence gives: ``n_acc``
+    of ``n_gas`` gas particles flagged accreted (frozen where they were taken,
+    as in Phantom dumps) within 0.8 r_acc of one of ``n_sinks`` sinks on
+    straight lines in a 0.02 pc clump, so that accretion radii overlap; each
+    sink's mass grows by 95 % of what it took."""
+    rng = np.random.default_rng(seed)
+    n = int(n_gas)
+    x0 = rng.normal(0.0, 0.02, (n_sinks, 3))
+    v = rng.normal(0.0, 0.3, (n_sinks, 3))
+    pos = rng.uniform(-1.0, 1.0, (n, 3))
+    owner = rng.integers(0, n_sinks, n_acc)
+    t = rng.uniform(0.0, dt, n_acc)
+    d = rng.normal(size=(n_acc, 3))
+    r = 0.8 * RACC * rng.random(n_acc) ** (1 / 3)
+    pos[:n_acc] = x0[owner] + v[owner] * t[:, None] + (r / np.linalg.norm(d, axis=1))[:, None] * d
+    vel = rng.normal(0.0, 0.2, (n, 3))
+    rho = np.exp(rng.normal(0.0, 1.0, n))
+    snaps = []
+    for k, tk in enumerate((0.0, dt)):
+        acc = np.zeros(n, bool)
+        if k:
+            acc[:n_acc] = True
+        # the budgets are 5 % short of what was taken: the assignment must choose
+        m = 1.0 + (MP * np.rint(0.95 * np.bincount(owner, minlength=n_sinks)) if k else 0.0)
+        gas = {"id": np.arange(1, n + 1), "pos": pos, "vel": vel, "mass": np.full(n, MP),
+               "rho": rho, "accreted": acc}
+        sinks = {"pos": x0 + v * tk, "vel": v.copy(), "mass": np.full(n_sinks, 1.0) * m,
+                 "r_acc": np.full(n_sinks, RACC), "t_form": np.full(n_sinks, -0.1)}
+        snaps.append(Snapshot(tk, gas, sinks))
+    return snaps
+
+
+def _random_problem(rng, n, m):
+    deg = np.minimum(rng.integers(0, 4, n), m)       # 0-3 candidate sinks per particle
+    ei = np.repeat(np.arange(n), deg)
+    ej = np.concatenate([np.sort(rng.choice(m, k, replace=False)) for k in deg]
+                        ).astype(np.int64) if deg.sum() else np.zeros(0, np.int64)
+    cost = rng.normal(0.0, 1.0, len(ei))
+    per_sink = np.bincount(ej, minlength=m)
+    cap = rng.integers(0, 12, m)
+    roomy = rng.random(m) < 0.2
+    cap[roomy] = per_sink[roomy]                     # room for every candidate
+    return ei, ej, cost, np.minimum(cap, per_sink)
+
+
+def test_capacitated_assignment_is_the_dense_slot_assignment():
+    """The streamed assignment finds the optimum of the dense slot matrix
+    (`linear_sum_assignment`, the method before): on random problems with
+    more particles than slots, fewer, empty sinks and sinks with room to spare."""
+    from clustertrace.reconstruct import _capacitated_assignment, _slot_assignment_dense
+    rng = np.random.default_rng(16)
+    for trial in range(60):
+        n, m = int(rng.integers(1, 120)), int(rng.integers(1, 9))
+        ei, ej, cost, cap = _random_problem(rng, n, m)
+        got = _capacitated_assignment(ei, ej, cost, cap, n)
+        ref = _slot_assignment_dense(ei, ej, cost, cap, n)
+        assert np.array_equal(got, ref), trial
+        assert np.all(np.bincount(got[got >= 0], minlength=m) <= cap)
+    # nothing to assign
+    z = np.zeros(0, np.int64)
+    assert np.array_equal(_capacitated_assignment(z, z, np.zeros(0), np.zeros(3, int), 4),
+                          np.full(4, -1))
+
+
+def _same_reconstruction(r1, r2):
+    a1, a2 = r1.accretion, r2.accretion
+    for c in ("gas_id", "sink_id", "n_candidates", "vanished"):
+        assert np.array_equal(a1[c].to_numpy(), a2[c].to_numpy()), c
+    for c in ("d_over_racc", "confidence", "mass"):
+        np.testing.assert_allclose(a1[c].to_numpy(), a2[c].to_numpy(), rtol=1e-12, atol=0)
+    np.testing.assert_allclose(r1.budget["m_assigned"].to_numpy(float),
+                               r2.budget["m_assigned"].to_numpy(float), rtol=1e-12)
+    assert r1.formation[["sink_id", "protosink_id"]].equals(
+        r2.formation[["sink_id", "protosink_id"]])
+
+
+@pytest.mark.parametrize("case", ["synthetic", "crowded", "phantom_sparse"])
+def test_streamed_reconstruction_same_as_dense_assignment(case, monkeypatch, request):
+    """The whole reconstruction with the streamed assignment gives the same
+    accretion table as with the dense slot assignment it replaces: the
+    synthetic series, a crowded interval (a quarter of the particles within
+    two radii, budgets 5 % short) and the shared Phantom run at a sparse
+    cadence (dumps 74 and 80, 0.14 Myr apart: 2,600 particles, 49 sinks; the
+    dense matrix makes it the slow one).  benchmarks/bench_reconstruction.py
+    --phantom compares the whole run at 0.05 and 0.24 Myr with the code
+    before."""
+    import clustertrace.reconstruct as rc
+    if case == "synthetic":
+        series = make_series(seed=2, nsnap=5, n=600)[0]
+    elif case == "crowded":
+        series = crowded_interval(n_gas=4000, n_sinks=8, n_acc=1500)
+    else:
+        series = request.getfixturevalue("cluster")
+        series = [series[i] for i in (-4, -1)]             # dumps 74 and 80
+    streamed = rc.reconstruct(series)
+    monkeypatch.setattr(rc, "_capacitated_assignment", rc._slot_assignment_dense)
+    dense = rc.reconstruct(series)
+    _same_reconstruction(streamed, dense)
+    acc = streamed.accretion
+    assert (acc["sink_id"] >= 0).mean() > 0.5
+    if case != "synthetic":
+        assert (acc["n_candidates"] >= 2).mean() > 0.1      # ambiguous particles to decide
+
+
+def test_streamed_blocks_do_not_change_the_answer(monkeypatch):
+    """Blocks of one particle, or of all, give the same assignment."""
+    import clustertrace.reconstruct as rc
+    series = crowded_interval(n_gas=3000, n_sinks=6, n_acc=600, seed=5)
+    ref = rc.reconstruct(series)
+    for block in (1, 1 << 24):
+        monkeypatch.setattr(rc, "_PAIR_BLOCK", block)
+        monkeypatch.setattr(rc, "_RULE_BLOCK", block)
+        _same_reconstruction(rc.reconstruct(series), ref)
