@@ -81,6 +81,10 @@ BUDGET_COLUMNS = ["pair", "t_start", "t_end", "sink_id", "new", "merged", "dm", 
 MERGER_COLUMNS = ["pair", "t_start", "t_end", "sink_id", "into", "mass", "flagged"]
 FORMATION_COLUMNS = ["sink_id", "snapshot", "t_form", "t_form_known", "protosink_id",
                      "m_first"]
+#: Below this fraction of the sinks' mass growth assigned to gas particles
+#: (`Reconstruction.assigned_fraction`) a reconstructed history is reported with
+#: a warning (the pipeline summary: ``workflows.figures_stage.ASSIGNED_WARNING``).
+ASSIGNED_WARNING = 0.95
 #: (particle, sink, sample) triples handled at once by `_rule_choice` (memory bound:
 #: about 150 bytes per triple in its temporaries).
 _RULE_BLOCK = 1 << 14
@@ -143,6 +147,23 @@ class Reconstruction:
         """``gas_id -> sink_id`` as a pandas Series (assigned particles only)."""
         a = self.accretion[self.accretion["sink_id"] >= 0]
         return pd.Series(a["sink_id"].to_numpy(), index=a["gas_id"].to_numpy())
+
+    def assigned_fraction(self):
+        """Fraction of the sinks' mass growth from gas that is assigned to gas particles.
+
+        ``sum(m_assigned) / sum(dm - absorbed)`` over the budget rows whose gas
+        growth is positive (mass a sink absorbed in a sink merger is not gas);
+        None when no sink grew.  Low values mean the snapshots are too far
+        apart for the reconstruction (gas accreted and moved on, or taken
+        where no sink path passes): below `ASSIGNED_WARNING` the pipeline
+        summary and ``clustertrace info --history`` warn.
+        """
+        b = self.budget
+        if not len(b):
+            return None
+        gas = b["dm"].to_numpy(float) - b["absorbed"].to_numpy(float)
+        grow = float(gas[gas > 0].sum())
+        return float(b["m_assigned"].to_numpy(float).sum()) / grow if grow > 0 else None
 
 
 # ---------------------------------------------------------------- sinks

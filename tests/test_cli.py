@@ -47,3 +47,40 @@ def test_info_on_shared_phantom_run(capsys):
     out = capsys.readouterr().out
     assert "25 snapshots" in out and "format:  phantom" in out
     assert "1.9244 Myr" in out  # 2 free-fall times of 0.962 Myr
+
+
+def test_info_history_reports_the_assigned_fraction(tmp_path, capsys):
+    """``info --history``: exact with event logs; reconstructed from dumps without
+    logs, with the fraction of the sinks' mass growth assigned, and a warning
+    below 95 % (sinks that grew by more than the gas their paths could take)."""
+    import numpy as np
+    from clustertrace import Snapshot
+    from clustertrace.io.ctformat import write_snapshot
+    from clustertrace.reconstruct import ASSIGNED_WARNING
+    from test_reconstruct import make_series
+    write_toy_series(tmp_path / "logs", n_gas=500, n_snapshots=3)
+    assert main(["info", str(tmp_path / "logs"), "--history"]) == 0
+    assert "accretion history: exact (event logs" in capsys.readouterr().out
+    snaps = make_series(seed=1, nsnap=3, n=400)[0]
+    for name, extra in (("fine", 0.0), ("short", 0.4)):
+        for k, s in enumerate(snaps):
+            sinks = {c: np.array(s.sinks[c]) for c in s.sinks.columns}
+            sinks["mass"] = sinks["mass"] * (1 + extra * k)    # growth no gas explains
+            write_snapshot(tmp_path / name / f"d_{k:03d}.h5",
+                           Snapshot(s.time, {c: s.gas[c] for c in s.gas.columns}, sinks))
+        assert main(["info", str(tmp_path / name), "--history"]) == 0
+        out = capsys.readouterr().out
+        assert "accretion history: reconstructed from 3 snapshots" in out
+        line = [ln for ln in out.splitlines() if "mass growth assigned to gas" in ln][0]
+        frac = float(line.split(":")[1].split("%")[0]) / 100
+        if name == "fine":
+            assert frac > 0.99 and "warning" not in out
+        else:
+            assert frac < ASSIGNED_WARNING
+            assert f"warning: only {100 * frac:.1f} % of the sinks' mass growth" in out
+
+
+def test_assigned_warning_is_the_pipeline_summary_threshold():
+    from clustertrace.reconstruct import ASSIGNED_WARNING
+    from workflows.figures_stage import ASSIGNED_WARNING as summary
+    assert ASSIGNED_WARNING == summary

@@ -2,8 +2,10 @@
 
 Sub-commands:
 
-``info PATH``
-    What a snapshot file or a series (folder, glob) holds.
+``info PATH [--history]``
+    What a snapshot file or a series (folder, glob) holds; with ``--history``
+    also its accretion history (exact, or reconstructed with the fraction of
+    the sinks' mass growth assigned).
 ``demo [--out DIR]``
     The main job, end to end on the embedded problem (see README).
 ``trace SNAPSHOTS --out DIR [...]``, ``figures DIR``
@@ -49,7 +51,61 @@ def _cmd_info(args):
                             path=e.path, format=e.format)
 
     print(describe_series(Rows()))
+    if args.history:
+        print(_history_summary(series, args.sink_tracks))
     return 0
+
+
+def _history_summary(series, sink_tracks="auto"):
+    """Lines on the accretion history of a series (``info --history``): exact from
+    the event logs, or reconstructed as ``clustertrace trace`` does (the
+    configuration's [history] defaults, ``*.sink`` files next to the dumps),
+    with the fraction of the sinks' mass growth assigned to gas particles and a
+    warning below `clustertrace.reconstruct.ASSIGNED_WARNING`."""
+    import glob
+    from clustertrace.reconstruct import ASSIGNED_WARNING, reconstruct
+    if len(series) and series.events() is not None:
+        return "accretion history: exact (event logs in every snapshot)"
+    first = series[0] if len(series) else None
+    reason = ("a reconstructed history needs at least two snapshots" if len(series) < 2
+              else "the series has no gas" if not len(first.gas)
+              else "gas has no particle ids" if "id" not in first.gas else "")
+    if reason:
+        return f"accretion history: none ({reason})"
+    from workflows.config import load_config
+    hcfg = load_config(None, [])["history"]
+    files = []
+    if sink_tracks == "auto":
+        files = sorted(glob.glob(os.path.join(os.path.dirname(series.paths[0]), "*.sink")))
+    elif sink_tracks:
+        files = sorted(glob.glob(sink_tracks))
+    tracks, note = None, "none"
+    if files:
+        from clustertrace.errors import ClustertraceError
+        from clustertrace.io.phantom_sinkfile import read_phantom_sinkfile
+        try:
+            tracks = read_phantom_sinkfile(files)
+            note = ", ".join(os.path.basename(f) for f in files)
+        except ClustertraceError as exc:
+            note = f"not used: {exc}"
+    t0 = time.perf_counter()
+    rec = reconstruct(series, tol=hcfg["tol"], pos_tol=hcfg["pos_tol"],
+                      nsamp=int(hcfg["nsamp"]), sink_tracks=tracks,
+                      vanished_path=hcfg["vanished_path"])
+    a = rec.accretion
+    frac = rec.assigned_fraction()
+    lines = [f"accretion history: reconstructed from {len(series)} snapshots in "
+             f"{time.perf_counter() - t0:.1f} s (sink time series: {note})",
+             f"  accreted gas particles: {len(a)} ({int((a['sink_id'] < 0).sum())} "
+             f"unassigned), {len(rec.formation)} sinks, {len(rec.mergers)} sink mergers",
+             "  sinks' mass growth assigned to gas particles: "
+             + ("- (no sink grew)" if frac is None else f"{100 * frac:.2f} %")]
+    if frac is not None and frac < ASSIGNED_WARNING:
+        lines.append(f"warning: only {100 * frac:.1f} % of the sinks' mass growth is "
+                     f"assigned to gas particles (below {100 * ASSIGNED_WARNING:.0f} %): the "
+                     "snapshots are too far apart for the reconstruction; reservoirs and "
+                     "accretion times are incomplete")
+    return "\n".join(lines)
 
 
 def _cmd_demo(args):
@@ -69,6 +125,14 @@ def build_parser():
     pi = sub.add_parser("info", help="describe a snapshot or a series")
     pi.add_argument("path", help="a snapshot file, a folder or a glob pattern")
     pi.add_argument("--format", default=None, help="format name (default: detect)")
+    pi.add_argument("--history", action="store_true",
+                    help="also the accretion history of a series: exact (event logs) or "
+                         "reconstructed as `trace` does, with the fraction of the sinks' "
+                         "mass growth assigned (a warning below 95 %%)")
+    pi.add_argument("--sink-tracks", default="auto", metavar="GLOB",
+                    help="with --history: sink time series (Phantom .sink files) for the "
+                         "reconstruction: 'auto' (*.sink next to the dumps, default), '' "
+                         "(none) or a glob")
     pi.set_defaults(func=_cmd_info)
     pd_ = sub.add_parser("demo", help="run the main job end to end")
     pd_.add_argument("--out", default="out", help="output folder (default: out)")
