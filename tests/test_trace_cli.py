@@ -211,7 +211,9 @@ def test_sparse_cadence_warns_that_the_history_is_incomplete(tmp_path, capsys):
     """Five dumps 0.24 Myr apart (every fifth of the shared run's), without
     the sink time series: the reconstruction assigns only part of the sinks'
     mass growth (82 % measured by the issue's author), and the summary says
-    so with a warning below 95 %.  Slow: about 2 min and 1.3 GB."""
+    so with a warning below 95 %.  Slow: the whole pipeline, about 30 s (the
+    reconstruction took 2 min and 1.3 GB of it before the streamed assignment,
+    now 4-7 s CPU and +8 MiB; docs/benchmarks.md)."""
     if not os.path.exists(os.path.join(PHANTOM, "cluster_00080")):
         pytest.skip(f"the shared Phantom run is absent ({PHANTOM})")
     files = sorted(glob.glob(os.path.join(PHANTOM, "cluster_000[3-8]*")))[::5]
