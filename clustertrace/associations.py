@@ -54,6 +54,8 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 import pandas as pd
 
+from .core import units as cu
+
 __all__ = ["DetectorParameters", "AssociationResult", "CRITERIA", "EVIDENCE_UNITS",
            "running_median", "snapshot_weights", "time_above", "longest_time_above",
            "system_evidence", "final_host", "choose_comparisons", "detect_associations",
@@ -79,6 +81,7 @@ COMPARISON_UNITS = {"system": "", "rank": "", "comparison": "", "distance": "pc"
                     "mass": "Msun", "mass_ratio": "", "chosen_by": ""}
 
 
+@cu.code_units(min_expansion_time=cu.TIME, min_tidal_time=cu.TIME, final_window=cu.TIME)
 @dataclass(frozen=True)
 class DetectorParameters:
     """Thresholds of the association detector (thesis values in brackets).
@@ -231,6 +234,7 @@ def running_median(values, window):
     return out
 
 
+@cu.code_units(times=cu.TIME, start=cu.TIME)
 def snapshot_weights(times, start):
     """Time each snapshot stands for within [start, t_last] [Myr].
 
@@ -254,6 +258,7 @@ def snapshot_weights(times, start):
     return np.clip(hi - lo, 0.0, None)
 
 
+@cu.code_units(times=cu.TIME, start=cu.TIME)
 def time_above(times, values, threshold, start):
     """Total time after ``start`` with ``values`` above ``threshold`` [Myr].
 
@@ -265,6 +270,7 @@ def time_above(times, values, threshold, start):
         return float(w[v > threshold].sum())
 
 
+@cu.code_units(times=cu.TIME, start=cu.TIME)
 def longest_time_above(times, values, threshold, start):
     """Longest unbroken stretch after ``start`` with ``values`` above ``threshold`` [Myr]."""
     v = np.asarray(values, dtype=float)

@@ -214,6 +214,7 @@ def calibrate_phi_bg(change, *, n_boot=200, seed=0, min_segment=None, min_rise=1
                             warning=warning, **base, **fit)
 
 
+@cu.code_units(pos=cu.LENGTH, mass=cu.MASS, r_pot_out=cu.LENGTH, epsilon=cu.LENGTH)
 def phi_bg_from_depth(pos, mass, *, r_pot_out=2.0, epsilon=0.05, fraction=0.1,
                       percentile=90.0):
     """A fallback Phi_bg: ``fraction`` of the deep end of the local potentials.

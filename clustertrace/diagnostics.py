@@ -193,6 +193,7 @@ def _check_systems(systems):
 # --------------------------------------------------------------------------
 # pure functions
 # --------------------------------------------------------------------------
+@cu.code_units(mass=cu.MASS)
 def hmr_is_defined(mass):
     """The thesis rule for a half-mass radius (7.4, Fig. 7.5).
 
@@ -215,6 +216,7 @@ def hmr_is_defined(mass):
     return bool(total > 0 and m.max() <= 0.5 * total)
 
 
+@cu.code_units(pos=cu.LENGTH, mass=cu.MASS)
 def rule_half_mass_radius(pos, mass):
     """Half-mass radius about the centre of mass, NaN where the rule fails.
 
@@ -236,6 +238,7 @@ def rule_half_mass_radius(pos, mass):
     return float(half_mass_radius(pos, mass))
 
 
+@cu.code_units(mass=cu.MASS, r_half=cu.LENGTH)
 def density_inside_half_mass(mass, r_half):
     """Mean volume density inside the half-mass radius (Figs. 7.7, 7.8).
 
@@ -464,6 +467,7 @@ def _options(external_gas, external_radius, reference, neighbours, tidal_r_half,
             "method": method}
 
 
+@cu.code_units(external_radius=cu.LENGTH, softening=cu.LENGTH)
 def system_diagnostics(series, systems, *, history=None, external_gas=False,
                        external_radius=None, reference="com", neighbours=(5, 6, 7),
                        tidal_r_half="sinks", softening=0.0, pair_form=True,

@@ -99,6 +99,7 @@ def _vel(v, n, name):
 # --------------------------------------------------------------------------
 # kinetic and gravitational
 # --------------------------------------------------------------------------
+@cu.code_units(mass=cu.MASS, vel=cu.VELOCITY)
 def kinetic_energy(mass, vel):
     """Kinetic energy relative to the centre-of-mass velocity.
 
@@ -122,6 +123,7 @@ def kinetic_energy(mass, vel):
     return float(0.5 * (m * (dv ** 2).sum(axis=1)).sum())
 
 
+@cu.code_units(pos=cu.LENGTH, mass=cu.MASS, softening=cu.LENGTH, G=cu.G_UNIT)
 def gravitational_energy_pairwise(pos, mass, softening=0.0, *, G=cu.G, method="direct"):
     """Gravitational energy summed over all member pairs.
 
@@ -153,6 +155,7 @@ def gravitational_energy_pairwise(pos, mass, softening=0.0, *, G=cu.G, method="d
     return float(0.5 * (m * phi).sum())
 
 
+@cu.code_units(pos=cu.LENGTH, mass=cu.MASS, softening=cu.LENGTH, G=cu.G_UNIT)
 def gravitational_energy_spherical(pos, mass, *, softening=0.0, exclude_self=False,
                                    G=cu.G):
     """Spherical gravitational energy: all mass at the centre of mass (thesis 7.7).
@@ -200,6 +203,9 @@ def _split(w):
     return TidalEnergy(exp, comp, exp - comp)
 
 
+@cu.code_units(member_pos=cu.LENGTH, member_mass=cu.MASS, external_pos=cu.LENGTH,
+               external_mass=cu.MASS, softening=cu.LENGTH, external_softening=cu.LENGTH,
+               radius=cu.LENGTH, G=cu.G_UNIT)
 def tidal_energy_vector(member_pos, member_mass, external_pos, external_mass, *,
                         forces=None, **kwargs):
     """Tidal energy in the vector form of eq. 7.2, split into its parts.
@@ -245,6 +251,9 @@ def _pair_pulls(mp, mh, ep, eh, em, G):
     return G * em[None, :, None] * law[..., None] * unit
 
 
+@cu.code_units(member_pos=cu.LENGTH, member_mass=cu.MASS, external_pos=cu.LENGTH,
+               external_mass=cu.MASS, softening=cu.LENGTH, external_softening=cu.LENGTH,
+               radius=cu.LENGTH, G=cu.G_UNIT)
 def tidal_energy_pairwise(member_pos, member_mass, external_pos, external_mass, *,
                           softening=0.0, external_softening=0.0, radius=None,
                           reference="com", G=cu.G, max_pairs=2_000_000):
@@ -306,6 +315,8 @@ def tidal_energy_pairwise(member_pos, member_mass, external_pos, external_mass, 
     return TidalEnergy(exp, comp, exp - comp)
 
 
+@cu.code_units(member_pos=cu.LENGTH, member_mass=cu.MASS, external_pos=cu.LENGTH,
+               external_mass=cu.MASS, r_half=cu.LENGTH, radius=cu.LENGTH, G=cu.G_UNIT)
 def tidal_energy_spherical(member_pos, member_mass, external_pos, external_mass, *,
                            r_half, radius=None, G=cu.G):
     """Tidal energy in the spherical form of eq. 7.4 (used for Fig. 7.12).
@@ -351,6 +362,7 @@ def tidal_energy_spherical(member_pos, member_mass, external_pos, external_mass,
 # --------------------------------------------------------------------------
 # binding ratios and the one-call row
 # --------------------------------------------------------------------------
+@cu.code_units(e_kin=cu.ENERGY, e_grav=cu.ENERGY, e_tid=cu.ENERGY)
 def binding_ratios(e_kin, e_grav, e_tid=0.0):
     """Binding ratios of eq. 7.5, as ratios of magnitudes.
 
@@ -387,6 +399,10 @@ def binding_ratios(e_kin, e_grav, e_tid=0.0):
     return q(e_kin), q(e_kin + e_tid)
 
 
+@cu.code_units(member_pos=cu.LENGTH, member_vel=cu.VELOCITY, member_mass=cu.MASS,
+               external_pos=cu.LENGTH, external_mass=cu.MASS, r_half=cu.LENGTH,
+               softening=cu.LENGTH, external_softening=cu.LENGTH, radius=cu.LENGTH,
+               G=cu.G_UNIT)
 def system_energetics(member_pos, member_vel, member_mass, external_pos, external_mass,
                       *, r_half, softening=0.0, external_softening=0.0, radius=None,
                       reference="com", G=cu.G, method="direct", pair_form=True):

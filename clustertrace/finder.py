@@ -61,6 +61,7 @@ _CGS_POT = u.cm ** 2 / u.s ** 2
 # --------------------------------------------------------------------------
 # parameters and result
 # --------------------------------------------------------------------------
+@cu.code_units(phi_bg=cu.POTENTIAL_CGS_UNIT, r_pot_out=cu.LENGTH, epsilon=cu.LENGTH)
 @dataclass(frozen=True)
 class FinderParameters:
     """The free parameters of the potential finder (thesis 4.1.3).
@@ -289,6 +290,7 @@ def _pair_energy(pos, mass, epsilon, *, block=None, stats=None):
     return -cu.G * total
 
 
+@cu.code_units(pos=cu.LENGTH, vel=cu.VELOCITY, mass=cu.MASS, epsilon=cu.LENGTH)
 def is_bound(pos, vel, mass, epsilon=0.05):
     """Whether a group of sinks is gravitationally bound.
 
@@ -325,6 +327,7 @@ def is_bound(pos, vel, mass, epsilon=0.05):
     return bool(t + w < 0), q
 
 
+@cu.code_units(pos=cu.LENGTH, mass=cu.MASS, vel=cu.VELOCITY, epsilon=cu.LENGTH)
 def apply_cuts(labels, pos, mass, vel=None, *, min_members=6, epsilon=0.05,
                check_bound=True):
     """Remove small and unbound clusters and renumber the rest (step 9).
@@ -382,6 +385,7 @@ def apply_cuts(labels, pos, mass, vel=None, *, min_members=6, epsilon=0.05,
     return out, np.asarray(virial, float)
 
 
+@cu.code_units(pos=cu.LENGTH, mass=cu.MASS, vel=cu.VELOCITY)
 def cluster_table(labels, pos, mass, vel=None, virial=None):
     """The table of clusters: mass, members, centre of mass and its velocity.
 
@@ -836,6 +840,9 @@ def _snapshot_arrays(snap):
     return s["pos"], s["mass"], vel
 
 
+@cu.code_units(positions=cu.LENGTH, masses=cu.MASS, velocities=cu.VELOCITY,
+               phi_bg=cu.POTENTIAL_CGS_UNIT, r_pot_out=cu.LENGTH, epsilon=cu.LENGTH,
+               linking_length=cu.LENGTH)
 def find_clusters(positions, masses=None, velocities=None, *, method="potential",
                   parameters: FinderParameters | None = None, **kwargs) -> ClusterResult:
     """Find clusters of sinks.
@@ -914,6 +921,8 @@ def find_clusters(positions, masses=None, velocities=None, *, method="potential"
     return ClusterResult(labels, table, method, used, None, bool(check and vel is not None))
 
 
+@cu.code_units(phi_bg=cu.POTENTIAL_CGS_UNIT, r_pot_out=cu.LENGTH, epsilon=cu.LENGTH,
+               linking_length=cu.LENGTH)
 def find_clusters_snapshot(snapshot, **kwargs) -> ClusterResult:
     """`find_clusters` on the sinks of a `clustertrace.Snapshot`.
 

@@ -24,6 +24,7 @@ from .core import units as cu
 __all__ = ["fof_labels", "hdbscan_labels", "default_linking_length"]
 
 
+@cu.code_units(pos=cu.LENGTH)
 def default_linking_length(pos, b=0.2):
     """b times the mean separation, (V / N)^(1/3), with V the bounding box [pc]."""
     pos = np.asarray(pos, float)
@@ -34,6 +35,7 @@ def default_linking_length(pos, b=0.2):
     return float(b * (np.prod(side) / len(pos)) ** (1.0 / 3.0))
 
 
+@cu.code_units(pos=cu.LENGTH, linking_length=cu.LENGTH)
 def fof_labels(pos, *, linking_length=None, min_members=6):
     """Friends-of-friends groups.
 
@@ -79,6 +81,7 @@ def fof_labels(pos, *, linking_length=None, min_members=6):
     return labels, {"linking_length": ll}
 
 
+@cu.code_units(pos=cu.LENGTH)
 def hdbscan_labels(pos, *, min_cluster_size=None, min_samples=None, min_members=6, **kwargs):
     """HDBSCAN groups (scikit-learn).
 

@@ -49,6 +49,8 @@ class _one_thread_if_small:
         return False
 
 
+@cu.code_units(source_pos=cu.LENGTH, source_mass=cu.MASS, source_softening=cu.LENGTH,
+               targets=cu.LENGTH, target_softening=cu.LENGTH, G=cu.G_UNIT)
 def system_gravity(source_pos, source_mass, source_softening=0.0, *, targets=None,
                    target_softening=None, G=cu.G, method="direct", theta=None):
     """Potential and acceleration of softened masses, exact or by tree.
@@ -104,6 +106,7 @@ def system_gravity(source_pos, source_mass, source_softening=0.0, *, targets=Non
                                       method="tree", **kw)
 
 
+@cu.code_units(pos=cu.LENGTH, mass=cu.MASS, h=cu.LENGTH, G=cu.G_UNIT)
 def potential_energy(pos, mass, h=None, *, method="tree", theta=TREE_THETA, G=cu.G):
     """Gravitational potential energy 0.5 sum_i m_i phi_i of a set of particles.
 
@@ -135,6 +138,7 @@ def potential_energy(pos, mass, h=None, *, method="tree", theta=TREE_THETA, G=cu
     return 0.5 * float(np.dot(m, phi))
 
 
+@cu.code_units(r=cu.LENGTH, h=cu.LENGTH)
 def inv_r(r, h):
     """1/r of point masses, or the solver's softened -phi kernel where h > 0.
 
@@ -161,6 +165,7 @@ def inv_r(r, h):
     return out
 
 
+@cu.code_units(r=cu.LENGTH, h=cu.LENGTH)
 def force_law(r, h):
     """|acceleration| per unit G m: 1/r^2, or the softened law where h > 0.
 

@@ -140,6 +140,7 @@ class ColumnDensityMap:
         return self.sigma * SIGMA_CGS
 
 
+@cu.code_units(pos=cu.LENGTH, mass=cu.MASS, h=cu.LENGTH, extent=cu.LENGTH)
 def column_density(pos, mass, h, *, axes=(0, 1), extent=None, npix=256, values=None,
                    max_elements=4_000_000):
     """Project SPH particles onto a grid (kernel-integrated, mass-conserving).
@@ -267,6 +268,7 @@ def _deposit_point(acc, accv, i, j, sig, vals, nx, ny):
         accv += np.bincount(flat, sig[ok] * vals[ok], minlength=nx * ny)
 
 
+@cu.code_units(extent=cu.LENGTH, centre=cu.LENGTH, width=cu.LENGTH)
 def snapshot_map(snap, *, axes=(0, 1), extent=None, npix=256, centre=None, width=None,
                  history=None, sink_ids=None, select=None, values=None):
     """Column-density map of a snapshot's gas with the selections of the thesis figures.
@@ -325,6 +327,7 @@ def snapshot_map(snap, *, axes=(0, 1), extent=None, npix=256, centre=None, width
     return out
 
 
+@cu.code_units(cluster_mass=cu.MASS)
 def gas_scatter_table(snap, history, *, sink_to_cluster=None, cluster_mass=None,
                       mu=cu.MU_DEFAULT):
     """Per-gas-particle data of the scatter maps (Figs. 5.1, 5.2, 5.3, 6.5).

@@ -71,6 +71,7 @@ _DENSE_MIN = 2048
 _ROWS = 128
 
 
+@cu.code_units(pos=cu.LENGTH, mass=cu.MASS, r_pot_out=cu.LENGTH, epsilon=cu.LENGTH)
 def local_potential(pos, mass, r_pot_out=2.0, epsilon=0.05, *, max_pairs=None):
     """Local potential of every sink from its neighbours (thesis eq. 4.1).
 
@@ -103,12 +104,14 @@ def local_potential(pos, mass, r_pot_out=2.0, epsilon=0.05, *, max_pairs=None):
     return local_potential_sorted(pos, mass, r_pot_out, epsilon, max_pairs=max_pairs)
 
 
+@cu.code_units(pos=cu.LENGTH)
 def spatial_order(pos, tree=None):
     """A permutation that puts points in the leaf order of a KD-tree."""
     tree = cKDTree(pos) if tree is None else tree
     return np.asarray(tree.indices, dtype=np.intp)
 
 
+@cu.code_units(pos=cu.LENGTH, mass=cu.MASS, r_pot_out=cu.LENGTH, epsilon=cu.LENGTH)
 def local_potential_sorted(pos, mass, r_pot_out=2.0, epsilon=0.05, *, tree=None,
                            max_pairs=None, dense_min=None, stats=None):
     """Eq. 4.1 by cells, in bounded memory (the work of `local_potential`).
@@ -503,6 +506,7 @@ def _onesided_sums(pos, mass, bound, r_out, eps, max_pairs, acc, st):
         s = e
 
 
+@cu.code_units(pos=cu.LENGTH, mass=cu.MASS, r_pot_out=cu.LENGTH, epsilon=cu.LENGTH)
 def local_potential_naive(pos, mass, r_pot_out=2.0, epsilon=0.05):
     """Eq. 4.1 by brute force over all pairs (O(N^2); the benchmark baseline).
 
@@ -524,6 +528,8 @@ def local_potential_naive(pos, mass, r_pot_out=2.0, epsilon=0.05):
     return cu.G * phi
 
 
+@cu.code_units(r_k=cu.LENGTH, r_sinks=cu.LENGTH, m_sinks=cu.MASS, r_pot_out=cu.LENGTH,
+               epsilon=cu.LENGTH)
 def enclosed_potential(r_k, r_sinks, m_sinks, r_pot_out=2.0, epsilon=0.05,
                        form="spherical", beyond="flat"):
     """Enclosed potential of candidates relative to a centre (thesis eq. 4.2).
@@ -591,6 +597,7 @@ def _sink_arrays(snap, ids=None):
             np.asarray(s["mass"], float)[live])
 
 
+@cu.code_units(r_pot_out=cu.LENGTH, epsilon=cu.LENGTH)
 def potential_change_data(series, r_pot_out=2.0, epsilon=0.05):
     """The data of thesis Fig. 4.1: how local potentials change between snapshots.
 
@@ -676,6 +683,7 @@ def potential_change_table(steps):
     return df
 
 
+@cu.code_units(bins=cu.POTENTIAL_CGS_UNIT)
 def potential_change_scatter(data, bins=None):
     """Scatter of the Fig. 4.1 ratio in bins of the mean potential.
 

@@ -43,6 +43,7 @@ def _as_pos(pos):
     return p
 
 
+@cu.code_units(pos=(cu.LENGTH, cu.VELOCITY), mass=cu.MASS)
 def centre_of_mass(pos, mass):
     """Mass-weighted mean of ``pos``.
 
@@ -73,6 +74,7 @@ def _radii(pos, mass, centre):
     return np.linalg.norm(p - np.asarray(centre, dtype=float), axis=1)
 
 
+@cu.code_units(pos=cu.LENGTH, mass=cu.MASS, centre=cu.LENGTH, radii=cu.LENGTH)
 def lagrangian_radius(pos, mass, frac=0.5, centre=None, *, radii=None):
     """Radius enclosing a fraction ``frac`` of the mass.
 
@@ -108,11 +110,13 @@ def lagrangian_radius(pos, mass, frac=0.5, centre=None, *, radii=None):
     return float(r[o][min(k, r.size - 1)])
 
 
+@cu.code_units(pos=cu.LENGTH, mass=cu.MASS, centre=cu.LENGTH, radii=cu.LENGTH)
 def half_mass_radius(pos, mass, centre=None, *, radii=None):
     """Half-mass (50 % Lagrangian) radius [pc]; see `lagrangian_radius`."""
     return lagrangian_radius(pos, mass, 0.5, centre, radii=radii)
 
 
+@cu.code_units(radii=cu.LENGTH, mass=cu.MASS, r_grid=cu.LENGTH)
 def cumulative_mass_profile(radii, mass, r_grid):
     """Mass within each radius of ``r_grid`` (inclusive) [Msun].
 
@@ -132,6 +136,7 @@ def cumulative_mass_profile(radii, mass, r_grid):
     return cm[np.searchsorted(r[o], np.asarray(r_grid, dtype=float), side="right")]
 
 
+@cu.code_units(pos=cu.LENGTH, mass=cu.MASS, centre=cu.LENGTH, radii=cu.LENGTH)
 def enclosed_mass_slope(pos, mass, centre=None, *, radii=None,
                         mass_range=(0.1, 0.9)):
     """Logarithmic slope d log M(<r) / d log r of the cumulative mass profile.
@@ -175,6 +180,7 @@ def enclosed_mass_slope(pos, mass, centre=None, *, radii=None,
     return float(np.polyfit(x, y, 1)[0])
 
 
+@cu.code_units(pos=cu.LENGTH, mass=cu.MASS, centre=cu.LENGTH)
 def inertia_tensor(pos, mass, centre=None):
     """Moment of inertia tensor about ``centre`` (thesis eqs. 6.2-6.7).
 
@@ -207,6 +213,7 @@ def inertia_tensor(pos, mass, centre=None):
     return np.trace(S) * np.eye(3) - S
 
 
+@cu.code_units(pos=cu.LENGTH, mass=cu.MASS, centre=cu.LENGTH)
 def sphericity(pos, mass, centre=None, *, method="axes"):
     """Sphericity = minor / major axis from the inertia tensor (eq. 6.8).
 
@@ -245,6 +252,8 @@ def sphericity(pos, mass, centre=None, *, method="axes"):
     return float(np.sqrt(l2.min() / l2.max()))
 
 
+@cu.code_units(pos=cu.LENGTH, vel=cu.VELOCITY, mass=cu.MASS, centre=cu.LENGTH,
+               vcentre=cu.VELOCITY)
 def angular_momentum(pos, vel, mass, centre=None, vcentre=None):
     """Total angular momentum about the centre of mass (Fig. 6.13).
 
@@ -272,6 +281,8 @@ def angular_momentum(pos, vel, mass, centre=None, vcentre=None):
     return (m[:, None] * np.cross(p - centre, v - vcentre)).sum(axis=0)
 
 
+@cu.code_units(pos=cu.LENGTH, vel=cu.VELOCITY, mass=cu.MASS, centre=cu.LENGTH,
+               vcentre=cu.VELOCITY)
 def specific_angular_momentum(pos, vel, mass, centre=None, vcentre=None):
     """|L| / M about the centre of mass [pc^2 / Myr] (Fig. 6.12)."""
     m = np.asarray(mass, dtype=float)
@@ -281,6 +292,7 @@ def specific_angular_momentum(pos, vel, mass, centre=None, vcentre=None):
                  / m.sum())
 
 
+@cu.code_units(pos=cu.LENGTH, mass=cu.MASS, boxsize=cu.LENGTH)
 def local_density(pos, mass, neighbours=(5, 6, 7), *, boxsize=None):
     """Local sink density of eq. 6.1 from the 5th, 6th and 7th neighbours.
 
@@ -361,6 +373,7 @@ def fit_power_law_slope(x, y, x_range=(None, None)):
     return float(a), float(b), n
 
 
+@cu.code_units(radius=cu.LENGTH, density=cu.DENSITY)
 def iso_density_mass(radius, density):
     """Mass M = (4 pi / 3) rho R^3 of a sphere of mean density ``density``.
 
@@ -379,6 +392,7 @@ def iso_density_mass(radius, density):
     return 4.0 / 3.0 * np.pi * float(density) * np.asarray(radius, dtype=float) ** 3
 
 
+@cu.code_units(radius=cu.LENGTH, potential_cgs=cu.POTENTIAL_CGS_UNIT)
 def iso_potential_mass(radius, potential_cgs):
     """Mass M = |phi| R / G with potential G M / R equal to ``potential_cgs``.
 
@@ -408,6 +422,7 @@ def iso_potential_mass(radius, potential_cgs):
 URQUHART_2014 = (3.42, 1.67)
 
 
+@cu.code_units(radius=cu.LENGTH)
 def clump_relation_mass(radius, coefficients=URQUHART_2014):
     """Mass of the clump mass-radius relation M = 10^a R^b.
 

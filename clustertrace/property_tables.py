@@ -40,6 +40,7 @@ __all__ = ["sink_table", "cluster_table", "cluster_reservoir_table", "totals_tab
 # ---------------------------------------------------------------------------
 
 
+@cu.code_units(time=cu.TIME)
 def labels_at(labels, k, time=None):
     """Cluster label mapping {sink_id: cluster_id} of snapshot ``k``.
 
@@ -412,6 +413,7 @@ def totals_table(sinks, clusters):
                          "m_cluster_mean": "Msun", "m_cluster_max": "Msun"})
 
 
+@cu.code_units(gas_radius=cu.LENGTH)
 def velocity_distance(snap, sink_ids, *, gas_radius=3.0, axis=1):
     """Fig. 6.14: velocity component vs distance for a cluster's sinks and nearby gas.
 
@@ -451,6 +453,7 @@ def velocity_distance(snap, sink_ids, *, gas_radius=3.0, axis=1):
     return _finish(df, {"r": "pc", "v": "pc/Myr", "v_kms": "km/s"})
 
 
+@cu.code_units(centre=cu.LENGTH, r_range=cu.LENGTH)
 def density_profile(sinks_at_t, centre, *, r_range=(None, None), members=None):
     """Fig. 6.8: local sink density against distance from a cluster centre.
 

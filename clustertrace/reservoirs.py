@@ -27,6 +27,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from .core import units as cu
 from .gravity import potential_energy
 
 __all__ = ["reservoir_table", "presink_profiles", "bin_profiles", "hmr_age_bins",
@@ -39,11 +40,14 @@ DEFAULT_MASS_BINS = (100.0, 300.0, 1000.0)
 
 
 
+@cu.code_units(r_min=cu.LENGTH, r_max=cu.LENGTH)
 def default_r_grid(r_min=0.01, r_max=30.0, n=31):
     """Log-spaced radii [pc] for cumulative profiles (default 0.01-30 pc, 31 points)."""
     return np.geomspace(r_min, r_max, n)
 
 
+@cu.code_units(pos=cu.LENGTH, vel=cu.VELOCITY, mass=cu.MASS, u=cu.ENERGY_PER_MASS,
+               h=cu.LENGTH, vref=cu.VELOCITY)
 def binding_energies(pos, vel, mass, u=None, h=None, *, vref=None, method="tree"):
     """Kinetic, thermal and gravitational energy of a set of particles.
 
@@ -257,6 +261,7 @@ PROFILE_UNITS = {"sink_id": "", "t_snap": "Myr", "t_form": "Myr", "m_final": "Ms
                  "hmr": "pc"}
 
 
+@cu.code_units(r_grid=cu.LENGTH, lead=cu.TIME, softening=cu.LENGTH)
 def presink_profiles(series, history, r_grid=None, *, lead=None, energies=True,
                      softening="h", method="tree", sink_ids=None):
     """Cumulative reservoir profiles around each protosink just before formation.
@@ -350,6 +355,7 @@ def presink_profiles(series, history, r_grid=None, *, lead=None, energies=True,
     return out
 
 
+@cu.code_units(mass_bins=cu.MASS)
 def mass_bin_labels(mass_bins=DEFAULT_MASS_BINS):
     """Labels of the final-mass bins, e.g. ['<100', '100-300', '300-1000', '>1000']."""
     e = [f"{x:g}" for x in mass_bins]
@@ -360,6 +366,7 @@ def _mass_bin(m, mass_bins):
     return np.searchsorted(np.asarray(mass_bins, dtype=float), m, side="right")
 
 
+@cu.code_units(mass_bins=cu.MASS)
 def bin_profiles(profiles, value="m_enc", mass_bins=DEFAULT_MASS_BINS):
     """Mean profile per final-sink-mass bin (Figs. 5.4, 5.5).
 
@@ -428,6 +435,7 @@ def bin_profiles(profiles, value="m_enc", mass_bins=DEFAULT_MASS_BINS):
     return out
 
 
+@cu.code_units(mass_bins=cu.MASS, age_bins=cu.TIME)
 def hmr_age_bins(res_table, mass_bins=DEFAULT_MASS_BINS, age_bins=None):
     """Mean reservoir half-mass radius per final-mass bin and sink-age bin (Fig. 5.6).
 

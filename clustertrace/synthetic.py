@@ -75,6 +75,7 @@ def _unit_vectors(rng, n):
     return v / np.linalg.norm(v, axis=1)[:, None]
 
 
+@cu.code_units(r=cu.LENGTH, mass=cu.MASS, a=cu.LENGTH)
 def plummer_potential(r, mass, a):
     """Plummer potential -G M / sqrt(r^2 + a^2).
 
@@ -96,6 +97,7 @@ def plummer_potential(r, mass, a):
     return -cu.G * mass / np.sqrt(np.asarray(r, float) ** 2 + a * a)
 
 
+@cu.code_units(mass=cu.MASS, a=cu.LENGTH, centre=cu.LENGTH, bulk_velocity=cu.VELOCITY)
 def plummer_sphere(n, mass, a, *, centre=(0.0, 0.0, 0.0), bulk_velocity=(0.0, 0.0, 0.0),
                    r_max=5.0, virial=True, mass_spread=0.0, tag=0, seed=0):
     """Draw a Plummer sphere of sinks.
@@ -162,6 +164,7 @@ def plummer_sphere(n, mass, a, *, centre=(0.0, 0.0, 0.0), bulk_velocity=(0.0, 0.
     return SinkSet(pos, vel, m, np.full(n, int(tag)))
 
 
+@cu.code_units(box=cu.LENGTH, mass=cu.MASS, sigma_v=cu.VELOCITY, origin=cu.LENGTH)
 def uniform_field(n, box, *, mass=1.0, sigma_v=0.0, origin=(0.0, 0.0, 0.0), tag=-1, seed=0):
     """Sinks spread uniformly in a cube.
 
@@ -192,6 +195,8 @@ def uniform_field(n, box, *, mass=1.0, sigma_v=0.0, origin=(0.0, 0.0, 0.0), tag=
     return SinkSet(pos, vel, np.full(int(n), float(mass)), np.full(int(n), int(tag)))
 
 
+@cu.code_units(length=cu.LENGTH, radius=cu.LENGTH, mass=cu.MASS, sigma_v=cu.VELOCITY,
+               centre=cu.LENGTH)
 def filament(n, length, radius, *, mass=1.0, sigma_v=0.0, centre=(0.0, 0.0, 0.0),
              axis=(1.0, 0.0, 0.0), tag=-1, seed=0):
     """Sinks spread uniformly in a cylinder (a filament).
@@ -238,6 +243,7 @@ def filament(n, length, radius, *, mass=1.0, sigma_v=0.0, centre=(0.0, 0.0, 0.0)
     return SinkSet(pos, vel, np.full(n, float(mass)), np.full(n, int(tag)))
 
 
+@cu.code_units(sink_mass=cu.MASS, a=cu.LENGTH, spacing=cu.LENGTH, field_mass=cu.MASS)
 def clumpy_population(n, *, clump_size=50, clump_fraction=0.6, sink_mass=10.0,
                       a=0.05, spacing=5.0, field_mass=1.0, seed=0):
     """Many Plummer clumps in a uniform field, at a density independent of n.
@@ -294,6 +300,8 @@ def _accelerations(pos, mass, soft2):
     return cu.G * (w @ pos - w.sum(axis=1)[:, None] * pos)
 
 
+@cu.code_units(pos=cu.LENGTH, vel=cu.VELOCITY, mass=cu.MASS, t_end=cu.TIME, dt=cu.TIME,
+               softening=cu.LENGTH, out_times=cu.TIME)
 def nbody_leapfrog(pos, vel, mass, *, t_end, dt, softening=0.01, n_out=None,
                    out_times=None):
     """Integrate a self-gravitating set of point masses (direct summation).

@@ -66,6 +66,9 @@ _ACC_UNIT = "pc Myr-2"
 # --------------------------------------------------------------------------
 # input handling
 # --------------------------------------------------------------------------
+@cu.code_units(member_pos=cu.LENGTH, member_mass=cu.MASS, softening=cu.LENGTH,
+               external_pos=cu.LENGTH, external_mass=cu.MASS,
+               external_softening=cu.LENGTH)
 def system_arrays(member_pos, member_mass, softening, external_pos, external_mass,
                   external_softening):
     """Checked code-unit arrays of a system and its external sources.
@@ -84,6 +87,8 @@ def system_arrays(member_pos, member_mass, softening, external_pos, external_mas
                             default=0.0))
 
 
+@cu.code_units(sink_pos=cu.LENGTH, sink_mass=cu.MASS, sink_softening=cu.LENGTH,
+               gas_pos=cu.LENGTH, gas_mass=cu.MASS, gas_softening=cu.LENGTH)
 def external_sources(sink_pos, sink_mass, members, *, sink_softening=0.0,
                      gas_pos=None, gas_mass=None, gas_softening=0.0):
     """Positions, masses and softenings of the external sources of a system.
@@ -204,6 +209,9 @@ def select_within(external_pos, centre, radius):
     return d2 <= float(radius) ** 2
 
 
+@cu.code_units(member_pos=cu.LENGTH, member_mass=cu.MASS, external_pos=cu.LENGTH,
+               external_mass=cu.MASS, softening=cu.LENGTH, external_softening=cu.LENGTH,
+               radius=cu.LENGTH, G=cu.G_UNIT)
 def tidal_forces(member_pos, member_mass, external_pos, external_mass, *,
                  softening=0.0, external_softening=0.0, radius=None,
                  reference="com", G=cu.G, method="direct"):
@@ -289,6 +297,9 @@ class TidalTable:
     forces: TidalForces
 
 
+@cu.code_units(member_pos=cu.LENGTH, member_mass=cu.MASS, external_pos=cu.LENGTH,
+               external_mass=cu.MASS, softening=cu.LENGTH, external_softening=cu.LENGTH,
+               radius=cu.LENGTH, G=cu.G_UNIT)
 def tidal_table(member_pos, member_mass, external_pos, external_mass, *, ids=None,
                 **kwargs):
     """Tidal forces on one system at one snapshot as a tidy table.

@@ -36,6 +36,7 @@ __all__ = ["t_clump", "t_core", "t_flow", "t_depl", "timescale_table",
            "default_density_bins"]
 
 
+@cu.code_units(rho=cu.DENSITY)
 def t_clump(rho):
     """Clump (free-fall) collapse time sqrt(3 pi / (32 G rho)) [Myr], eq. 5.1.
 
@@ -47,6 +48,7 @@ def t_clump(rho):
     return cu.freefall_time(rho)
 
 
+@cu.code_units(d=cu.LENGTH, m_enc=cu.MASS)
 def t_core(d, m_enc):
     """Core collapse time sqrt(d^3 / (G M)) [Myr], eq. 5.2.
 
@@ -63,6 +65,7 @@ def t_core(d, m_enc):
         return np.sqrt(d**3 / (cu.G * m))
 
 
+@cu.code_units(d=cu.LENGTH, v_flow=cu.VELOCITY)
 def t_flow(d, v_flow):
     """Flow time d / v_flow [Myr], eq. 5.3; +inf where v_flow <= 0 (receding).
 
@@ -79,6 +82,7 @@ def t_flow(d, v_flow):
         return np.where(v > 0, d / np.where(v > 0, v, 1.0), np.inf)
 
 
+@cu.code_units(t_acc=cu.TIME, t=cu.TIME)
 def t_depl(t_acc, t):
     """Depletion time t_acc - t [Myr], eq. 5.4."""
     return np.asarray(t_acc, dtype=float) - float(t)
@@ -140,12 +144,14 @@ def timescale_table(snap, history, *, mu=cu.MU_DEFAULT):
     return df
 
 
+@cu.code_units(n_min=cu.NUMBER_DENSITY_CGS_UNIT, n_max=cu.NUMBER_DENSITY_CGS_UNIT)
 def default_density_bins(n_min=1e-2, n_max=1e7, per_decade=4):
     """Log-spaced number-density bin edges [cm^-3] (default 1e-2-1e7, 4 per decade)."""
     k = int(round(np.log10(n_max / n_min) * per_decade))
     return np.geomspace(n_min, n_max, k + 1)
 
 
+@cu.code_units(bins=cu.NUMBER_DENSITY_CGS_UNIT)
 def binned_ratios(table, bins=None):
     """Mean t_pred / t_depl per density bin (Fig. 5.7).
 
@@ -186,6 +192,7 @@ def binned_ratios(table, bins=None):
     return out
 
 
+@cu.code_units(m_acc=cu.MASS, m_all=cu.MASS, t=cu.TIME, t_ff=cu.TIME)
 def sfe_per_freefall(m_acc, m_all, t, t_ff):
     """Star formation efficiency per free-fall time, eq. 5.5: (M_acc / M_all) / (t / t_ff).
 
@@ -204,6 +211,7 @@ def sfe_per_freefall(m_acc, m_all, t, t_ff):
         return (m_acc / m_all) / (float(t) / np.asarray(t_ff, dtype=float))
 
 
+@cu.code_units(times=cu.TIME, bins=cu.NUMBER_DENSITY_CGS_UNIT)
 def density_mass_table(snap, history, times=(0.5, 1.0, 2.0, 5.0), bins=None, *,
                        mu=cu.MU_DEFAULT):
     """Mass per density bin of all gas and of gas accreted within each time (Figs. 5.8, 5.9).

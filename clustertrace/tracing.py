@@ -50,6 +50,7 @@ import networkx as nx
 import numpy as np
 import pandas as pd
 
+from .core import units as cu
 from .finder import find_clusters
 from .core.snapshot import Snapshot
 
@@ -682,6 +683,8 @@ def _lifetimes(tracks, events, bridges, n_snap):
     return df
 
 
+@cu.code_units(phi_bg=cu.POTENTIAL_CGS_UNIT, r_pot_out=cu.LENGTH, epsilon=cu.LENGTH,
+               linking_length=cu.LENGTH)
 def trace(series, *, direction="backward", smooth_window=2, smooth_from_other=False,
           major_fraction=0.3, gap=DEFAULT_GAP, id_pos_tol=3.0, method="potential",
           **finder_parameters) -> TraceResult:

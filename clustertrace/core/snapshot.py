@@ -64,7 +64,9 @@ class ParticleSet:
         ``loader(name)`` returns that column in code units.  Not needed when
         ``data`` holds every column.
     data : mapping, optional
-        Columns already in memory (code units).
+        Columns already in memory: arrays in code units, or Quantities in any
+        compatible unit for the schema's columns (converted; a Quantity for a
+        column without a code unit raises `~astropy.units.UnitConversionError`).
     source : str
         File name (or other label) used in error messages.
 
@@ -89,7 +91,15 @@ class ParticleSet:
         self._given: set[str] = set()      # columns handed in as data (not re-readable)
         self._allow_nonfinite = set(allow_nonfinite)
         names = list(columns)
+        schema = SCHEMAS[kind]
         for name, arr in (data or {}).items():
+            if isinstance(arr, u.Quantity):
+                # given columns in any compatible unit (the schema's code unit)
+                unit = schema[name][2] if name in schema else None
+                if unit is None:
+                    raise u.UnitConversionError(
+                        f"{kind}/{name}: a Quantity, but the column has no code unit")
+                arr = cu.to_code(arr, unit, name=f"{kind}/{name}")
             self._cache[name] = self._check(name, np.asarray(arr))
             self._given.add(name)
             if name not in names:

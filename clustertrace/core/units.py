@@ -14,6 +14,7 @@ time           Myr                    3.1558e13 s
 velocity       pc / Myr               0.97779 km/s
 potential      (pc / Myr)^2           9.5608e9 cm^2 s^-2
 energy / mass  (pc / Myr)^2           9.5608e9 erg g^-1
+energy         Msun (pc / Myr)^2      1.9011e43 erg
 density        Msun / pc^3            6.7679e-23 g cm^-3
 =============  =====================  ===============================
 """
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import functools
 import inspect
+from collections.abc import Mapping
 
 import numpy as np
 import astropy.constants as const
@@ -33,9 +35,17 @@ VELOCITY = u.pc / u.Myr
 ENERGY_PER_MASS = (u.pc / u.Myr) ** 2
 DENSITY = u.Msun / u.pc**3
 ANGMOM = u.Msun * u.pc**2 / u.Myr
+ENERGY = u.Msun * (u.pc / u.Myr) ** 2
+ACCELERATION = u.pc / u.Myr**2
+#: Unit of G in code units, pc^3 Msun^-1 Myr^-2.
+G_UNIT = u.pc**3 / (u.Msun * u.Myr**2)
+#: The cgs units the API documents for potentials (``phi_bg``, thesis
+#: figures) and for number densities (the tables' x axes).
+POTENTIAL_CGS_UNIT = u.cm**2 / u.s**2
+NUMBER_DENSITY_CGS_UNIT = u.cm**-3
 
 #: Gravitational constant in pc^3 Msun^-1 Myr^-2 (about 4.4985e-3).
-G = float(const.G.to(u.pc**3 / (u.Msun * u.Myr**2)).value)
+G = float(const.G.to(G_UNIT).value)
 
 #: One (pc/Myr)^2 expressed in cm^2 s^-2: multiply a code potential by this.
 POTENTIAL_CGS = float(ENERGY_PER_MASS.to(u.cm**2 / u.s**2))
@@ -79,6 +89,36 @@ def to_code(value, unit, *, name="value"):
     return np.asarray(value, dtype=float)
 
 
+def _convert(value, unit, name):
+    """`to_code` for one argument value of `code_units`.
+
+    ``unit`` is a unit or a tuple of alternative units (the first one the
+    value's unit converts to is used).  A list or tuple holding Quantities is
+    converted element by element (``None`` and plain numbers kept), a mapping
+    holding Quantities value by value; anything without a Quantity in it is
+    returned unchanged (the same object).
+    """
+    if isinstance(value, u.Quantity):
+        if isinstance(unit, tuple):
+            for alt in unit:
+                if value.unit.is_equivalent(alt):
+                    return to_code(value, alt, name=name)
+            raise u.UnitConversionError(
+                f"{name}: cannot convert {value.unit} to any of "
+                f"{', '.join(str(a) for a in unit)}")
+        return to_code(value, unit, name=name)
+    if isinstance(value, (list, tuple)):
+        if any(isinstance(v, (u.Quantity, list, tuple)) for v in value):
+            out = [_convert(v, unit, name) for v in value]
+            if any(a is not b for a, b in zip(out, value)):
+                return type(value)(out) if type(value) in (list, tuple) else tuple(out)
+        return value
+    if isinstance(value, Mapping) and not isinstance(value, (str, bytes)):
+        if any(isinstance(v, u.Quantity) for v in value.values()):
+            return {k: _convert(v, unit, name) for k, v in value.items()}
+    return value
+
+
 def code_units(**units):
     """Decorator: convert the named arguments of a public function to code units.
 
@@ -86,36 +126,87 @@ def code_units(**units):
     for ``pos`` and ``mass`` either plain numbers/arrays (taken to be in code
     units) or astropy Quantities in any compatible unit (km, AU, kg, yr, ...),
     converted by `to_code` before ``f`` runs; an incompatible unit raises
-    `~astropy.units.UnitConversionError` naming the argument.  ``None`` and
-    plain values are passed through unchanged.  The mapping is kept as
-    ``f.code_units`` (tests/test_units_api.py calls every public function
-    with Quantities in other units through it).
+    `~astropy.units.UnitConversionError` naming the function and the
+    argument.  ``None`` and plain values are passed through unchanged (the
+    same objects, so the code-unit path is untouched).
 
-    A unit may also be given as a string (``"pc"``) or, for a cgs argument
-    such as a potential in cm^2 s^-2, any unit: the value is converted to it.
+    Parameters
+    ----------
+    **units : unit, str or tuple of units
+        Argument name -> the code unit it is converted to.  A string
+        (``"pc"``) is parsed by astropy; a cgs argument such as a potential in
+        cm^2 s^-2 names that unit.  A tuple lists alternatives (``pos=(LENGTH,
+        VELOCITY)`` for a function that takes positions or velocities): a
+        Quantity is converted to the first one its unit is equivalent to.
+
+    Notes
+    -----
+    - Positional, keyword and keyword-only arguments are all handled; a name
+      that is not a parameter of ``f`` is looked up in its ``**kwargs`` (e.g.
+      the finder parameters passed through `clustertrace.find_clusters`), and
+      is an error when ``f`` takes no ``**kwargs``.
+    - A list or tuple of Quantities (``centre=(1 * u.km, 0 * u.km, 0 * u.km)``,
+      ``extent=(x0, x1, y0, y1)``, ``r_range=(None, 3 * u.AU)``) is converted
+      element-wise; a mapping with Quantity values (``{cluster: mass}``) value
+      by value.
+    - Applied to a class, it converts the arguments of ``__init__`` (put it
+      above ``@dataclass``).
+    - The mapping is kept as ``f.code_units`` (name -> unit or tuple of
+      units); tests/test_units_api.py calls every public function with
+      Quantities in other units through it.
     """
-    wanted = {name: u.Unit(unit) for name, unit in units.items()}
+    def _unit(spec):
+        if isinstance(spec, tuple):
+            return tuple(u.Unit(x) for x in spec)
+        return u.Unit(spec)
 
-    def wrap(fn):
-        sig = inspect.signature(fn)
-        missing = set(wanted) - set(sig.parameters)
-        if missing:
-            raise TypeError(f"{fn.__qualname__}: code_units names unknown "
-                            f"arguments {sorted(missing)}")
+    wanted = {name: _unit(unit) for name, unit in units.items()}
 
-        @functools.wraps(fn)
-        def inner(*args, **kwargs):
-            bound = sig.bind_partial(*args, **kwargs)
-            for name, unit in wanted.items():
-                value = bound.arguments.get(name)
-                if isinstance(value, u.Quantity):
-                    bound.arguments[name] = to_code(value, unit, name=name)
-            return fn(*bound.args, **bound.kwargs)
-
-        inner.code_units = dict(wanted)
-        return inner
+    def wrap(target):
+        if inspect.isclass(target):
+            target.__init__ = _wrap_function(target.__init__, wanted,
+                                             target.__qualname__)
+            target.code_units = dict(wanted)
+            return target
+        return _wrap_function(target, wanted, target.__qualname__)
 
     return wrap
+
+
+def _wrap_function(fn, wanted, qualname):
+    sig = inspect.signature(fn)
+    params = sig.parameters
+    var_kw = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
+    missing = set(wanted) - set(params)
+    if missing and not var_kw:
+        raise TypeError(f"{qualname}: code_units names unknown arguments {sorted(missing)}")
+    positional = [n for n, p in params.items()
+                  if p.kind in (inspect.Parameter.POSITIONAL_ONLY,
+                                inspect.Parameter.POSITIONAL_OR_KEYWORD)]
+    # argument name -> (index in *args or None, unit)
+    slots = [(name, positional.index(name) if name in positional else None, unit)
+             for name, unit in wanted.items()]
+
+    @functools.wraps(fn)
+    def inner(*args, **kwargs):
+        new_args = None
+        for name, index, unit in slots:
+            if name in kwargs:
+                value = kwargs[name]
+                conv = _convert(value, unit, f"{qualname}: {name}")
+                if conv is not value:
+                    kwargs[name] = conv
+            elif index is not None and index < len(args):
+                value = args[index]
+                conv = _convert(value, unit, f"{qualname}: {name}")
+                if conv is not value:
+                    if new_args is None:
+                        new_args = list(args)
+                    new_args[index] = conv
+        return fn(*(args if new_args is None else new_args), **kwargs)
+
+    inner.code_units = dict(wanted)
+    return inner
 
 
 def positions(value, name="pos"):
