@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from .core.snapshot import Snapshot, SnapshotSeries
 
+__all__ = ["describe_snapshot", "describe_series"]
+
 
 def describe_snapshot(snap: Snapshot) -> str:
     """A few lines saying what one snapshot holds (reads the header only)."""

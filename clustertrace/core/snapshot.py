@@ -336,7 +336,7 @@ def _as_pset(kind, obj, source):
         return ParticleSet(kind, 0, source=source)
     if isinstance(obj, ParticleSet):
         return obj
-    data = {k: np.asarray(v) for k, v in dict(obj).items()}
+    data = {k: v if isinstance(v, u.Quantity) else np.asarray(v) for k, v in dict(obj).items()}
     n = len(next(iter(data.values()))) if data else 0
     return ParticleSet(kind, n, data=data, source=source)
 
