@@ -54,6 +54,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 import pandas as pd
 
+from .core import columns as cc
 from .core import units as cu
 
 __all__ = ["DetectorParameters", "AssociationResult", "CRITERIA", "EVIDENCE_UNITS",
@@ -65,20 +66,9 @@ __all__ = ["DetectorParameters", "AssociationResult", "CRITERIA", "EVIDENCE_UNIT
 CRITERIA = ("q_tid", "force_ratio", "both", "either")
 
 #: Units of the evidence / candidates table.
-EVIDENCE_UNITS = {
-    "system": "", "n_members": "", "snapshot_min": "", "t_min": "Myr", "hmr_min": "pc",
-    "m_sinks_min": "Msun", "m_conserved_min": "Msun", "hmr_before_max": "pc",
-    "collapse_factor": "", "hmr_after_max": "pc", "t_after_max": "Myr",
-    "expansion_factor": "", "t_expanded": "Myr", "t_tidal_q": "Myr",
-    "t_tidal_force": "Myr", "t_tidal": "Myr", "longest_tidal": "Myr", "q_tid_max": "",
-    "q_tid_final": "", "q_kin_final": "", "hmr_final": "pc", "ends_bound": "",
-    "host_cluster": "", "host_fraction": "", "absorbed": "", "collapsed": "",
-    "expanded": "", "tidally_dominated": "", "candidate": "", "duplicate_of": "",
-    "score": "", "rank": "", "reason": "",
-}
+EVIDENCE_UNITS = cc.schema("evidence")
 
-COMPARISON_UNITS = {"system": "", "rank": "", "comparison": "", "distance": "pc",
-                    "mass": "Msun", "mass_ratio": "", "chosen_by": ""}
+COMPARISON_UNITS = cc.schema("comparisons")
 
 
 @cu.code_units(min_expansion_time=cu.TIME, min_tidal_time=cu.TIME, final_window=cu.TIME)
@@ -570,8 +560,7 @@ def choose_comparisons(diag, system, snapshot, *, trace=None, parameters=None, u
                         "mass": sel["mass"].to_numpy(float),
                         "mass_ratio": sel["mass_ratio"].to_numpy(float),
                         "chosen_by": chosen_by})
-    out.attrs["units"] = dict(COMPARISON_UNITS)
-    return out
+    return cc.annotate(out, "comparisons")
 
 
 # --------------------------------------------------------------------------
@@ -684,13 +673,12 @@ def detect_associations(diagnostics, trace=None, *, parameters=None, systems=Non
                                        user=comparisons.get(s)))
     comp_df = (pd.concat(comp, ignore_index=True) if comp else
                pd.DataFrame(columns=list(COMPARISON_UNITS)))
-    comp_df.attrs["units"] = dict(COMPARISON_UNITS)
+    cc.annotate(comp_df, "comparisons")
     cand = ev[ev["candidate"]].copy().reset_index(drop=True)
     cand["comparisons"] = [tuple(comp_df.loc[comp_df["system"] == s, "comparison"])
                            for s in cand["system"]]
-    units = dict(EVIDENCE_UNITS)
-    ev.attrs["units"] = units
-    cand.attrs["units"] = dict(units, comparisons="")
+    cc.annotate(ev, "evidence")
+    cc.annotate(cand, "candidates")
     return AssociationResult(cand, ev, comp_df, asdict(p))
 
 

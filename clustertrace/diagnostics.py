@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
+from .core import columns as cc
 from .core import units as cu
 from .energies import (binding_ratios, gravitational_energy_pairwise,
                        gravitational_energy_spherical, kinetic_energy,
@@ -56,31 +57,11 @@ __all__ = ["SystemDiagnostics", "SYSTEM_UNITS", "MEMBER_UNITS", "MEMBERSHIPS",
 _E = "Msun pc2 Myr-2"
 
 #: Units of the per-system table of `system_diagnostics`.
-SYSTEM_UNITS = {
-    "time": "Myr", "snapshot": "", "system": "", "n_members": "", "n_gas": "",
-    "m_sinks": "Msun", "m_gas": "Msun", "m_conserved": "Msun",
-    "x": "pc", "y": "pc", "z": "pc", "vx": "pc/Myr", "vy": "pc/Myr", "vz": "pc/Myr",
-    "x_cons": "pc", "y_cons": "pc", "z_cons": "pc",
-    "hmr_sinks": "pc", "hmr_conserved": "pc",
-    "rho_hmr_sinks": "Msun/pc3", "rho_hmr_conserved": "Msun/pc3",
-    "n_inside_hmr": "", "rho_local_median": "Msun/pc3",
-    "n_external": "", "median_tidal_ratio": "", "fraction_tidal_above_1": "",
-    "e_kin": _E, "e_grav_pair": _E, "e_grav_sph": _E,
-    "e_tid_vec": _E, "e_tid_pair": _E, "e_tid_sph": _E,
-    "q_kin_sph": "", "q_tid_sph": "", "q_kin_pair": "", "q_tid_pair": "",
-}
+SYSTEM_UNITS = cc.schema("system_diagnostics")
 
 #: Units of the per-member table of `system_diagnostics`.
-MEMBER_UNITS = {
-    "time": "Myr", "snapshot": "", "system": "", "sink_id": "", "formed": "",
-    "mass": "Msun", "x": "pc", "y": "pc", "z": "pc",
-    "vx": "pc/Myr", "vy": "pc/Myr", "vz": "pc/Myr", "r_com": "pc",
-    "rho_local": "Msun/pc3", "inside_hmr": "", "tidal_ratio": "",
-    "a_tid_radial": "pc Myr-2",
-}
+MEMBER_UNITS = cc.schema("system_members")
 
-_SINK_UNITS = {"sink_id": "", "mass": "Msun", "x": "pc", "y": "pc", "z": "pc",
-               "vx": "pc/Myr", "vy": "pc/Myr", "vz": "pc/Myr"}
 
 #: Ways of turning a traced cluster into a fixed set of sinks.
 MEMBERSHIPS = ("ever", "last", "peak")
@@ -440,9 +421,6 @@ def _system_rows(k, frame, name, members, history, opts):
     return row, parts
 
 
-def _finish(df, units):
-    df.attrs["units"] = {c: units.get(c, "") for c in df.columns}
-    return df
 
 
 def _options(external_gas, external_radius, reference, neighbours, tidal_r_half, softening,
@@ -547,22 +525,21 @@ def system_diagnostics(series, systems, *, history=None, external_gas=False,
                                   "vy": frame.vel[:, 1], "vz": frame.vel[:, 2]})
         if progress:
             progress(k + 1, n)
-    sys_df = _finish(pd.DataFrame(rows, columns=list(SYSTEM_UNITS)), SYSTEM_UNITS)
+    sys_df = cc.annotate(pd.DataFrame(rows, columns=list(SYSTEM_UNITS)), "system_diagnostics")
     mem_df = pd.concat(mparts, ignore_index=True) if mparts else \
         pd.DataFrame(columns=list(MEMBER_UNITS))
-    mem_df = _finish(mem_df[list(MEMBER_UNITS)], MEMBER_UNITS)
+    mem_df = cc.annotate(mem_df[list(MEMBER_UNITS)], "system_members")
     conserved = ("sinks + gas still to be accreted" if history is not None
                  else "sinks only (no accretion history given)")
     params = dict(opts, conserved_mass=conserved)
     sys_df.attrs.update(conserved_mass=conserved, reference=reference)
-    return SystemDiagnostics(sys_df, mem_df, sets, _finish(final, _SINK_UNITS), params)
+    return SystemDiagnostics(sys_df, mem_df, sets, cc.annotate(final, "final_sinks"), params)
 
 
 # --------------------------------------------------------------------------
 # Fig. 7.4 particles
 # --------------------------------------------------------------------------
-MAP_UNITS = {"snapshot": "", "time": "Myr", "system": "", "kind": "", "x": "pc", "y": "pc",
-             "z": "pc"}
+MAP_UNITS = cc.schema("system_map")
 
 
 def system_map_table(series, systems, snapshots, *, history=None, background=20000, seed=0):
@@ -625,4 +602,4 @@ def system_map_table(series, systems, snapshots, *, history=None, background=200
                                    "kind": "environment", "x": p[:, 0], "y": p[:, 1],
                                    "z": p[:, 2]}))
     out = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame(columns=list(MAP_UNITS))
-    return _finish(out, MAP_UNITS)
+    return cc.annotate(out, "system_map")

@@ -44,6 +44,7 @@ from typing import NamedTuple
 import numpy as np
 import astropy.units as u
 
+from .core import columns as cc
 from .core import units as cu
 from .properties import centre_of_mass
 from .gravity import force_law, inv_r, system_gravity
@@ -57,15 +58,7 @@ __all__ = ["TidalEnergy", "ENERGETICS_UNITS", "kinetic_energy",
 _E = "Msun pc2 Myr-2"
 
 #: Units of the numeric entries of a `system_energetics` row.
-ENERGETICS_UNITS = {
-    "mass": "Msun", "com_x": "pc", "com_y": "pc", "com_z": "pc", "r_half": "pc",
-    "e_kin": _E, "e_grav_pair": _E, "e_grav_sph": _E,
-    "e_tid_vec": _E, "e_tid_vec_compressive": _E, "e_tid_vec_abs": _E,
-    "e_tid_pair": _E, "e_tid_pair_compressive": _E, "e_tid_pair_abs": _E,
-    "e_tid_sph": _E,
-    "q_kin_sph": "", "q_tid_sph": "", "q_kin_pair": "", "q_tid_pair": "",
-    "median_tidal_ratio": "",
-}
+ENERGETICS_UNITS = cc.schema("energetics")
 
 
 class TidalEnergy(NamedTuple):

@@ -47,6 +47,7 @@ import astropy.units as u
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 
+from .core import columns as cc
 from .core import units as cu
 from .potentials import BEYOND_FORMS, ENCLOSED_FORMS, local_potential_sorted, spatial_order
 
@@ -421,10 +422,7 @@ def cluster_table(labels, pos, mass, vel=None, virial=None):
     cols["virial_ratio"] = (np.asarray(virial, float) if virial is not None and len(virial) == k
                             else np.full(k, np.nan))
     df = pd.DataFrame(cols)
-    df.attrs["units"] = {"mass": "Msun", "x": "pc", "y": "pc", "z": "pc",
-                         "vx": "pc/Myr", "vy": "pc/Myr", "vz": "pc/Myr",
-                         "virial_ratio": "dimensionless"}
-    return df
+    return cc.annotate(df, "finder_clusters")
 
 
 # --------------------------------------------------------------------------

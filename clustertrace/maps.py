@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from .core import columns as cc
 from .core import units as cu
 from .ids import label_array
 
@@ -379,7 +380,5 @@ def gas_scatter_table(snap, history, *, sink_to_cluster=None, cluster_mass=None,
                        "t_acc": np.where(later, tac, np.nan), "at_creation": acr & later,
                        "is_protosink": prt & later, "cluster_id": cl, "cluster_mass": cm})
     g.release()
-    df.attrs["units"] = {"x": "pc", "y": "pc", "z": "pc", "vx": "pc/Myr", "vy": "pc/Myr",
-                         "vz": "pc/Myr", "rho": "Msun/pc3", "n": "cm-3", "mass": "Msun",
-                         "t_acc": "Myr", "cluster_mass": "Msun"}
+    cc.annotate(df, "gas_scatter")
     return df

@@ -43,6 +43,7 @@ import pandas as pd
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 
+from .core import columns as cc
 from .core import units as cu
 
 __all__ = ["local_potential", "local_potential_sorted", "spatial_order", "local_potential_naive", "enclosed_potential",
@@ -677,9 +678,7 @@ def potential_change_table(steps):
           else pd.DataFrame({c: pd.Series(dtype=float) for c in cols}))
     df["phi_mean_cgs"] = 0.5 * (df["phi0_cgs"] + df["phi1_cgs"])
     df["ratio"] = df["phi1_cgs"] / df["phi0_cgs"]
-    df.attrs["units"] = {"t0": "Myr", "t1": "Myr", "phi0_cgs": "cm2 s-2",
-                         "phi1_cgs": "cm2 s-2", "phi_mean_cgs": "cm2 s-2",
-                         "ratio": "dimensionless"}
+    cc.annotate(df, "potential_change")
     return df
 
 

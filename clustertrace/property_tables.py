@@ -24,6 +24,7 @@ from collections.abc import Mapping
 import numpy as np
 import pandas as pd
 
+from .core import columns as cc
 from .core import units as cu
 from .ids import label_array, rows_of
 from .properties import (angular_momentum, centre_of_mass, enclosed_mass_slope,
@@ -108,22 +109,9 @@ class _ClusteredAccretion:
 # tables over a series
 # ---------------------------------------------------------------------------
 
-SINK_UNITS = {"time": "Myr", "sink_id": "", "cluster_id": "", "mass": "Msun",
-              "x": "pc", "y": "pc", "z": "pc", "vx": "pc/Myr", "vy": "pc/Myr",
-              "vz": "pc/Myr", "age": "Myr", "rho_local": "Msun/pc3",
-              "t_sf_mean": "Myr", "sf_age": "Myr", "m_acc_clustered": "Msun",
-              "d_cluster": "pc", "rho_proto0": "Msun/pc3", "n_proto0": "cm-3"}
+SINK_UNITS = cc.schema("sink_table")
 
-CLUSTER_UNITS = {
-    "time": "Myr", "cluster_id": "", "n_sinks": "", "n_gas": "", "m_sinks": "Msun",
-    "m_gas": "Msun", "m_conserved": "Msun", "f_sink": "", "x": "pc", "y": "pc",
-    "z": "pc", "vx": "pc/Myr", "vy": "pc/Myr", "vz": "pc/Myr",
-    "hmr_sinks": "pc", "hmr_conserved": "pc", "j_spec": "pc2/Myr",
-    "Lx": "Msun pc2/Myr", "Ly": "Msun pc2/Myr", "Lz": "Msun pc2/Myr",
-    "sphericity_sinks": "", "sphericity_conserved": "", "slope_sinks": "",
-    "slope_conserved": "", "m_acc_clustered": "Msun", "f_acc_clustered": "",
-    "t_sf_mean": "Myr", "sf_age_mean": "Myr", "sf_age_dispersion": "Myr",
-}
+CLUSTER_UNITS = cc.schema("cluster_table")
 
 
 def _snapshot_arrays(snap, history, want_gas=True, gas_vel=False):
@@ -145,9 +133,6 @@ def _snapshot_arrays(snap, history, want_gas=True, gas_vel=False):
     return sinks, gas
 
 
-def _finish(df, units):
-    df.attrs["units"] = {c: units.get(c, "") for c in df.columns}
-    return df
 
 
 def sink_table(series, history, labels=None, *, neighbours=(5, 6, 7), mu=cu.MU_DEFAULT):
@@ -209,7 +194,7 @@ def sink_table(series, history, labels=None, *, neighbours=(5, 6, 7), mu=cu.MU_D
             "n_proto0": cu.number_density_cgs(rp, mu)})
         rows.append(df)
     out = pd.concat(rows, ignore_index=True) if rows else pd.DataFrame(columns=list(SINK_UNITS))
-    return _finish(out, SINK_UNITS)
+    return cc.annotate(out, "sink_table")
 
 
 def _protosink_density(snap, history):
@@ -340,7 +325,7 @@ def cluster_table(series, history, labels, *, mass_range=(0.1, 0.9)):
         groups = {int(c): ids[lab == c] for c in np.unique(lab[lab >= 0])}
         rows += _group_rows(t, groups, sinks, gas, history, acc_cl, mass_range=mass_range)
     out = pd.DataFrame(rows, columns=list(CLUSTER_UNITS))
-    return _finish(out, CLUSTER_UNITS)
+    return cc.annotate(out, "cluster_table")
 
 
 def cluster_reservoir_table(series, history, members, *, mass_range=(0.1, 0.9),
@@ -378,7 +363,7 @@ def cluster_reservoir_table(series, history, members, *, mass_range=(0.1, 0.9),
             acc_cl.update(t, ids, label_array(labels_at(labels, k, t), ids))
         rows += _group_rows(t, groups, sinks, gas, history, acc_cl, mass_range=mass_range)
     out = pd.DataFrame(rows, columns=list(CLUSTER_UNITS))
-    return _finish(out, CLUSTER_UNITS)
+    return cc.annotate(out, "cluster_table")
 
 
 def totals_table(sinks, clusters):
@@ -409,8 +394,7 @@ def totals_table(sinks, clusters):
         "m_cluster_mean": cg["mean"].to_numpy(float),
         "m_cluster_max": cg["max"].to_numpy(float),
         "n_clusters": cg["size"].fillna(0).to_numpy(int)})
-    return _finish(out, {"time": "Myr", "m_sinks_total": "Msun", "m_clustered": "Msun",
-                         "m_cluster_mean": "Msun", "m_cluster_max": "Msun"})
+    return cc.annotate(out, "totals")
 
 
 @cu.code_units(gas_radius=cu.LENGTH)
@@ -450,7 +434,7 @@ def velocity_distance(snap, sink_ids, *, gas_radius=3.0, axis=1):
         "r": np.concatenate([np.linalg.norm(sp - com, axis=1), rg[gsel]]),
         "v": np.concatenate([sv[:, axis] - vcom[axis], gv[:, axis] - vcom[axis]])})
     df["v_kms"] = df["v"] * kms
-    return _finish(df, {"r": "pc", "v": "pc/Myr", "v_kms": "km/s"})
+    return cc.annotate(df, "velocity_distance")
 
 
 @cu.code_units(centre=cu.LENGTH, r_range=cu.LENGTH)
@@ -485,7 +469,7 @@ def density_profile(sinks_at_t, centre, *, r_range=(None, None), members=None):
                          "member": mem}).sort_values("r", kind="stable")
     x, y = r[mem], sinks_at_t["rho_local"].to_numpy(float)[mem]
     slope, _, _ = fit_power_law_slope(x, y, r_range)
-    return _finish(prof.reset_index(drop=True), {"r": "pc", "rho_local": "Msun/pc3"}), slope
+    return cc.annotate(prof.reset_index(drop=True), "density_profile"), slope
 
 
 def accretion_distance_table(history, sink_ids, track):
@@ -520,4 +504,4 @@ def accretion_distance_table(history, sink_ids, track):
                         "t_acc": t, "at_creation": rows["at_creation"].to_numpy(),
                         "x": p[:, 0], "y": p[:, 1], "z": p[:, 2],
                         "r": np.linalg.norm(p - c, axis=1)})
-    return _finish(out, {"t_acc": "Myr", "x": "pc", "y": "pc", "z": "pc", "r": "pc"})
+    return cc.annotate(out, "accretion_distance")

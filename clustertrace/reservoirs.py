@@ -27,6 +27,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from .core import columns as cc
 from .core import units as cu
 from .gravity import potential_energy
 
@@ -202,10 +203,7 @@ def _grouped_half_mass(st, frac=0.5):
     return out
 
 
-RES_UNITS = {"time": "Myr", "sink_id": "", "age": "Myr", "formed": "",
-             "x": "pc", "y": "pc", "z": "pc", "m_sink": "Msun", "m_gas": "Msun",
-             "m_reservoir": "Msun", "n_gas": "", "hmr": "pc", "hmr_defined": "",
-             "m_final": "Msun"}
+RES_UNITS = cc.schema("reservoirs")
 
 
 def _times(series):
@@ -251,14 +249,11 @@ def reservoir_table(series, history):
             "m_final": history.final_mass(st.sink_id)})
         rows.append(df)
     out = pd.concat(rows, ignore_index=True) if rows else pd.DataFrame(columns=list(RES_UNITS))
-    out.attrs["units"] = dict(RES_UNITS)
+    cc.annotate(out, "reservoirs")
     return out
 
 
-PROFILE_UNITS = {"sink_id": "", "t_snap": "Myr", "t_form": "Myr", "m_final": "Msun",
-                 "r": "pc", "m_enc": "Msun", "n_enc": "", "e_kin": "Msun pc2/Myr2",
-                 "e_th": "Msun pc2/Myr2", "e_grav": "Msun pc2/Myr2", "binding": "",
-                 "hmr": "pc"}
+PROFILE_UNITS = cc.schema("presink_profiles")
 
 
 @cu.code_units(r_grid=cu.LENGTH, lead=cu.TIME, softening=cu.LENGTH)
@@ -351,7 +346,7 @@ def presink_profiles(series, history, r_grid=None, *, lead=None, energies=True,
     cols_out = [c for c in PROFILE_UNITS if energies or c not in
                 ("e_kin", "e_th", "e_grav", "binding")]
     out = pd.concat(rows, ignore_index=True)[cols_out] if rows else pd.DataFrame(columns=cols_out)
-    out.attrs["units"] = {c: PROFILE_UNITS[c] for c in cols_out}
+    cc.annotate(out, "presink_profiles")
     return out
 
 
@@ -429,9 +424,7 @@ def bin_profiles(profiles, value="m_enc", mass_bins=DEFAULT_MASS_BINS):
                     f = (half - mm[i - 1]) / (mm[i] - mm[i - 1])
                     val_r = 10 ** (np.log10(rr[i - 1]) + f * np.log10(rr[i] / rr[i - 1]))
                 out.loc[g.index, "hmr_bin"] = float(val_r)
-    unit = PROFILE_UNITS.get(value, "")
-    out.attrs["units"] = {"r": "pc", "mean": unit, "median": unit, "log_mean": "dex",
-                          "log_std": "dex", "hmr_bin": "pc", "hmr_mean": "pc"}
+    cc.annotate(out, f"profile_bins[{value}]")
     return out
 
 
@@ -477,6 +470,5 @@ def hmr_age_bins(res_table, mass_bins=DEFAULT_MASS_BINS, age_bins=None):
                          "hmr_log_mean": float(np.log10(pos).mean()) if len(pos) else np.nan,
                          "hmr_log_std": float(np.log10(pos).std()) if len(pos) else np.nan})
     out = pd.DataFrame(rows)
-    out.attrs["units"] = {"age_lo": "Myr", "age_hi": "Myr", "age": "Myr", "hmr_mean": "pc",
-                          "hmr_log_mean": "dex", "hmr_log_std": "dex"}
+    cc.annotate(out, "hmr_age_bins")
     return out

@@ -50,6 +50,7 @@ import numpy as np
 import pandas as pd
 import astropy.units as u
 
+from .core import columns as cc
 from .core import units as cu
 from .gravity import system_gravity
 from .properties import centre_of_mass
@@ -335,9 +336,7 @@ def tidal_table(member_pos, member_mass, external_pos, external_mass, *, ids=Non
         "a_tid_radial": tf.radial,
         "expansive": tf.expansive,
     })
-    df.attrs["units"] = {"mass": "Msun", "r_com": "pc", "a_tid_x": _ACC_UNIT,
-                         "a_tid_y": _ACC_UNIT, "a_tid_z": _ACC_UNIT, "a_tid": _ACC_UNIT,
-                         "a_self": _ACC_UNIT, "ratio": "", "a_tid_radial": _ACC_UNIT}
+    cc.annotate(df, "tidal_members")
     df.attrs["reference"] = tf.reference
     finite = tf.ratio[np.isfinite(tf.ratio)]
     summary = {

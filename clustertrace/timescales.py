@@ -28,6 +28,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from .core import columns as cc
 from .core import units as cu
 from .reservoirs import reservoir_state
 
@@ -88,10 +89,7 @@ def t_depl(t_acc, t):
     return np.asarray(t_acc, dtype=float) - float(t)
 
 
-TS_UNITS = {"gas_id": "", "sink_id": "", "rho": "Msun/pc3", "n": "cm-3", "mass": "Msun",
-            "d_sink": "pc", "v_flow": "pc/Myr", "m_enc": "Msun", "t_acc": "Myr",
-            "t_clump": "Myr", "t_core": "Myr", "t_flow": "Myr", "t_depl": "Myr",
-            "r_clump": "", "r_core": "", "r_flow": "", "receding": "", "centre": ""}
+TS_UNITS = cc.schema("timescales")
 
 
 def timescale_table(snap, history, *, mu=cu.MU_DEFAULT):
@@ -139,7 +137,7 @@ def timescale_table(snap, history, *, mu=cu.MU_DEFAULT):
             "t_clump": tcl, "t_core": tco, "t_flow": tfl, "t_depl": tde,
             "r_clump": tcl / tde, "r_core": tco / tde, "r_flow": tfl / tde,
             "receding": ~centre & ~(vf > 0), "centre": centre})
-    df.attrs["units"] = dict(TS_UNITS)
+    cc.annotate(df, "timescales")
     df.attrs["time"] = t
     return df
 
@@ -188,7 +186,7 @@ def binned_ratios(table, bins=None):
         row["frac_receding"] = float(tb["receding"].to_numpy()[sel].mean()) if sel.any() else np.nan
         rows.append(row)
     out = pd.DataFrame(rows)
-    out.attrs["units"] = {"n_lo": "cm-3", "n_hi": "cm-3", "n_mid": "cm-3"}
+    cc.annotate(out, "timescale_bins")
     return out
 
 
@@ -257,16 +255,12 @@ def density_mass_table(snap, history, times=(0.5, 1.0, 2.0, 5.0), bins=None, *,
            "t_ff": cu.freefall_time(rho_mid),
            "m_all": np.bincount(b[inside], m[inside], minlength=nb),
            "m_acc": np.bincount(b[inside & later], m[inside & later], minlength=nb)}
-    units = {"n_lo": "cm-3", "n_hi": "cm-3", "n_mid": "cm-3", "t_ff": "Myr",
-             "m_all": "Msun", "m_acc": "Msun"}
     for T in times:
         sel = inside & later & (tac - t <= T)
         mt = np.bincount(b[sel], m[sel], minlength=nb)
         out[f"m_acc_{T:g}"] = mt
         out[f"sfe_ff_{T:g}"] = sfe_per_freefall(mt, out["m_all"], T, out["t_ff"])
-        units[f"m_acc_{T:g}"] = "Msun"
-        units[f"sfe_ff_{T:g}"] = ""
     df = pd.DataFrame(out)
-    df.attrs["units"] = units
+    cc.annotate(df, "density_mass")
     df.attrs["times"] = tuple(float(x) for x in times)
     return df

@@ -50,6 +50,7 @@ import networkx as nx
 import numpy as np
 import pandas as pd
 
+from .core import columns as cc
 from .core import units as cu
 from .finder import find_clusters
 from .core.snapshot import Snapshot
@@ -645,18 +646,15 @@ def _events_and_tree(steps, infos, major_fraction):
     if len(events):
         events = events.astype({"snapshot": "int64", "cluster": "int64", "other": "int64",
                                 "sink": "int64", "new_sink": bool})
-    events.attrs["units"] = {"time": "Myr", "t_before": "Myr", "mass": "Msun",
-                             "mass_cluster": "Msun", "mass_other": "Msun"}
+    cc.annotate(events, "events")
     tracks = pd.DataFrame(track_rows, columns=["cluster", "snapshot", "time", "mass",
                                                "n_members", "x", "y", "z", "vx", "vy", "vz"])
     tracks = tracks.sort_values(["cluster", "snapshot"]).reset_index(drop=True)
-    tracks.attrs["units"] = {"time": "Myr", "mass": "Msun", "x": "pc", "y": "pc", "z": "pc",
-                             "vx": "pc/Myr", "vy": "pc/Myr", "vz": "pc/Myr"}
+    cc.annotate(tracks, "tracks")
     budget = pd.DataFrame(budget, columns=BUDGET_COLUMNS)
     budget = budget.sort_values(["snapshot", "cluster"], kind="stable").reset_index(drop=True)
-    budget.attrs["units"] = dict({c: "Msun" for c in BUDGET_COLUMNS[4:]}, time="Myr",
-                                 t_before="Myr")
-    bridges = pd.DataFrame(bridges, columns=BRIDGE_COLUMNS)
+    cc.annotate(budget, "budget")
+    bridges = cc.annotate(pd.DataFrame(bridges, columns=BRIDGE_COLUMNS), "bridges")
     return events, g, tracks, budget, bridges
 
 
@@ -679,8 +677,7 @@ def _lifetimes(tracks, events, bridges, n_snap):
                          start=start, end=end, peak_mass=float(grp.mass.max())))
     df = pd.DataFrame(rows, columns=["cluster", "t_start", "t_end", "lifetime", "n_snapshots",
                                      "n_bridged", "start", "end", "peak_mass"])
-    df.attrs["units"] = {"t_start": "Myr", "t_end": "Myr", "lifetime": "Myr", "peak_mass": "Msun"}
-    return df
+    return cc.annotate(df, "lifetimes")
 
 
 @cu.code_units(phi_bg=cu.POTENTIAL_CGS_UNIT, r_pot_out=cu.LENGTH, epsilon=cu.LENGTH,
