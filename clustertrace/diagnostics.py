@@ -54,7 +54,6 @@ __all__ = ["SystemDiagnostics", "SYSTEM_UNITS", "MEMBER_UNITS", "MEMBERSHIPS",
            "traced_systems", "hmr_is_defined", "rule_half_mass_radius",
            "density_inside_half_mass", "system_diagnostics", "system_map_table"]
 
-_E = "Msun pc2 Myr-2"
 
 #: Units of the per-system table of `system_diagnostics`.
 SYSTEM_UNITS = cc.schema("system_diagnostics")

@@ -55,7 +55,6 @@ __all__ = ["TidalEnergy", "ENERGETICS_UNITS", "kinetic_energy",
            "tidal_energy_vector", "tidal_energy_pairwise", "tidal_energy_spherical",
            "binding_ratios", "system_energetics"]
 
-_E = "Msun pc2 Myr-2"
 
 #: Units of the numeric entries of a `system_energetics` row.
 ENERGETICS_UNITS = cc.schema("energetics")

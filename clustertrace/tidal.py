@@ -61,7 +61,6 @@ __all__ = ["TidalForces", "TidalTable", "REFERENCES", "external_sources",
 #: Readings of the "mean pull" subtracted from the external pull.
 REFERENCES = ("com", "mean", "force")
 
-_ACC_UNIT = "pc Myr-2"
 
 
 # --------------------------------------------------------------------------
