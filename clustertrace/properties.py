@@ -1,6 +1,8 @@
 """Per-object properties of sinks and clusters (thesis chapter 6).
 
-Pure functions (arrays in, numbers out, code units pc, Msun, Myr):
+Pure functions (arrays in, numbers out, code units pc, Msun, Myr; every
+length, mass and velocity argument may also be an astropy Quantity in any
+compatible unit, converted by `clustertrace.core.units.code_units`):
 
 - `centre_of_mass`, `half_mass_radius`, `lagrangian_radius`,
   `cumulative_mass_profile`, `enclosed_mass_slope`;
