@@ -114,7 +114,24 @@ def lagrangian_radius(pos, mass, frac=0.5, centre=None, *, radii=None):
 
 @cu.code_units(pos=cu.LENGTH, mass=cu.MASS, centre=cu.LENGTH, radii=cu.LENGTH)
 def half_mass_radius(pos, mass, centre=None, *, radii=None):
-    """Half-mass (50 % Lagrangian) radius [pc]; see `lagrangian_radius`."""
+    """Half-mass (50 % Lagrangian) radius; see `lagrangian_radius`.
+
+    Parameters
+    ----------
+    pos : (N, 3) array_like or Quantity, or None
+        Positions [pc] (None when ``radii`` is given).
+    mass : (N,) array_like or Quantity
+        Masses [Msun].
+    centre : (3,) array_like or Quantity, optional
+        Centre [pc]; default the centre of mass.
+    radii : (N,) array_like or Quantity, optional
+        Distances from the centre [pc], used instead of ``pos``.
+
+    Returns
+    -------
+    float
+        Half-mass radius [pc]; NaN for no particles or zero mass.
+    """
     return lagrangian_radius(pos, mass, 0.5, centre, radii=radii)
 
 

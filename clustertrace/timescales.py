@@ -85,7 +85,15 @@ def t_flow(d, v_flow):
 
 @cu.code_units(t_acc=cu.TIME, t=cu.TIME)
 def t_depl(t_acc, t):
-    """Depletion time t_acc - t [Myr], eq. 5.4."""
+    """Depletion time t_acc - t [Myr], eq. 5.4.
+
+    Parameters
+    ----------
+    t_acc : array_like or Quantity
+        Accretion times [Myr].
+    t : float or Quantity
+        Time of the snapshot [Myr].
+    """
     return np.asarray(t_acc, dtype=float) - float(t)
 
 
