@@ -44,6 +44,7 @@ from typing import NamedTuple
 import numpy as np
 import astropy.units as u
 
+from .core import columns as cc
 from .core import units as cu
 from .properties import centre_of_mass
 from .gravity import force_law, inv_r, system_gravity
@@ -54,18 +55,9 @@ __all__ = ["TidalEnergy", "ENERGETICS_UNITS", "kinetic_energy",
            "tidal_energy_vector", "tidal_energy_pairwise", "tidal_energy_spherical",
            "binding_ratios", "system_energetics"]
 
-_E = "Msun pc2 Myr-2"
 
 #: Units of the numeric entries of a `system_energetics` row.
-ENERGETICS_UNITS = {
-    "mass": "Msun", "com_x": "pc", "com_y": "pc", "com_z": "pc", "r_half": "pc",
-    "e_kin": _E, "e_grav_pair": _E, "e_grav_sph": _E,
-    "e_tid_vec": _E, "e_tid_vec_compressive": _E, "e_tid_vec_abs": _E,
-    "e_tid_pair": _E, "e_tid_pair_compressive": _E, "e_tid_pair_abs": _E,
-    "e_tid_sph": _E,
-    "q_kin_sph": "", "q_tid_sph": "", "q_kin_pair": "", "q_tid_pair": "",
-    "median_tidal_ratio": "",
-}
+ENERGETICS_UNITS = cc.schema("energetics")
 
 
 class TidalEnergy(NamedTuple):
@@ -99,6 +91,7 @@ def _vel(v, n, name):
 # --------------------------------------------------------------------------
 # kinetic and gravitational
 # --------------------------------------------------------------------------
+@cu.code_units(mass=cu.MASS, vel=cu.VELOCITY)
 def kinetic_energy(mass, vel):
     """Kinetic energy relative to the centre-of-mass velocity.
 
@@ -122,6 +115,7 @@ def kinetic_energy(mass, vel):
     return float(0.5 * (m * (dv ** 2).sum(axis=1)).sum())
 
 
+@cu.code_units(pos=cu.LENGTH, mass=cu.MASS, softening=cu.LENGTH, G=cu.G_UNIT)
 def gravitational_energy_pairwise(pos, mass, softening=0.0, *, G=cu.G, method="direct"):
     """Gravitational energy summed over all member pairs.
 
@@ -153,6 +147,7 @@ def gravitational_energy_pairwise(pos, mass, softening=0.0, *, G=cu.G, method="d
     return float(0.5 * (m * phi).sum())
 
 
+@cu.code_units(pos=cu.LENGTH, mass=cu.MASS, softening=cu.LENGTH, G=cu.G_UNIT)
 def gravitational_energy_spherical(pos, mass, *, softening=0.0, exclude_self=False,
                                    G=cu.G):
     """Spherical gravitational energy: all mass at the centre of mass (thesis 7.7).
@@ -200,6 +195,9 @@ def _split(w):
     return TidalEnergy(exp, comp, exp - comp)
 
 
+@cu.code_units(member_pos=cu.LENGTH, member_mass=cu.MASS, external_pos=cu.LENGTH,
+               external_mass=cu.MASS, softening=cu.LENGTH, external_softening=cu.LENGTH,
+               radius=cu.LENGTH, G=cu.G_UNIT)
 def tidal_energy_vector(member_pos, member_mass, external_pos, external_mass, *,
                         forces=None, **kwargs):
     """Tidal energy in the vector form of eq. 7.2, split into its parts.
@@ -245,6 +243,9 @@ def _pair_pulls(mp, mh, ep, eh, em, G):
     return G * em[None, :, None] * law[..., None] * unit
 
 
+@cu.code_units(member_pos=cu.LENGTH, member_mass=cu.MASS, external_pos=cu.LENGTH,
+               external_mass=cu.MASS, softening=cu.LENGTH, external_softening=cu.LENGTH,
+               radius=cu.LENGTH, G=cu.G_UNIT)
 def tidal_energy_pairwise(member_pos, member_mass, external_pos, external_mass, *,
                           softening=0.0, external_softening=0.0, radius=None,
                           reference="com", G=cu.G, max_pairs=2_000_000):
@@ -306,6 +307,8 @@ def tidal_energy_pairwise(member_pos, member_mass, external_pos, external_mass, 
     return TidalEnergy(exp, comp, exp - comp)
 
 
+@cu.code_units(member_pos=cu.LENGTH, member_mass=cu.MASS, external_pos=cu.LENGTH,
+               external_mass=cu.MASS, r_half=cu.LENGTH, radius=cu.LENGTH, G=cu.G_UNIT)
 def tidal_energy_spherical(member_pos, member_mass, external_pos, external_mass, *,
                            r_half, radius=None, G=cu.G):
     """Tidal energy in the spherical form of eq. 7.4 (used for Fig. 7.12).
@@ -351,6 +354,7 @@ def tidal_energy_spherical(member_pos, member_mass, external_pos, external_mass,
 # --------------------------------------------------------------------------
 # binding ratios and the one-call row
 # --------------------------------------------------------------------------
+@cu.code_units(e_kin=cu.ENERGY, e_grav=cu.ENERGY, e_tid=cu.ENERGY)
 def binding_ratios(e_kin, e_grav, e_tid=0.0):
     """Binding ratios of eq. 7.5, as ratios of magnitudes.
 
@@ -387,6 +391,10 @@ def binding_ratios(e_kin, e_grav, e_tid=0.0):
     return q(e_kin), q(e_kin + e_tid)
 
 
+@cu.code_units(member_pos=cu.LENGTH, member_vel=cu.VELOCITY, member_mass=cu.MASS,
+               external_pos=cu.LENGTH, external_mass=cu.MASS, r_half=cu.LENGTH,
+               softening=cu.LENGTH, external_softening=cu.LENGTH, radius=cu.LENGTH,
+               G=cu.G_UNIT)
 def system_energetics(member_pos, member_vel, member_mass, external_pos, external_mass,
                       *, r_half, softening=0.0, external_softening=0.0, radius=None,
                       reference="com", G=cu.G, method="direct", pair_form=True):

@@ -43,6 +43,7 @@ import pandas as pd
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 
+from .core import columns as cc
 from .core import units as cu
 
 __all__ = ["local_potential", "local_potential_sorted", "spatial_order", "local_potential_naive", "enclosed_potential",
@@ -71,6 +72,7 @@ _DENSE_MIN = 2048
 _ROWS = 128
 
 
+@cu.code_units(pos=cu.LENGTH, mass=cu.MASS, r_pot_out=cu.LENGTH, epsilon=cu.LENGTH)
 def local_potential(pos, mass, r_pot_out=2.0, epsilon=0.05, *, max_pairs=None):
     """Local potential of every sink from its neighbours (thesis eq. 4.1).
 
@@ -103,12 +105,14 @@ def local_potential(pos, mass, r_pot_out=2.0, epsilon=0.05, *, max_pairs=None):
     return local_potential_sorted(pos, mass, r_pot_out, epsilon, max_pairs=max_pairs)
 
 
+@cu.code_units(pos=cu.LENGTH)
 def spatial_order(pos, tree=None):
     """A permutation that puts points in the leaf order of a KD-tree."""
     tree = cKDTree(pos) if tree is None else tree
     return np.asarray(tree.indices, dtype=np.intp)
 
 
+@cu.code_units(pos=cu.LENGTH, mass=cu.MASS, r_pot_out=cu.LENGTH, epsilon=cu.LENGTH)
 def local_potential_sorted(pos, mass, r_pot_out=2.0, epsilon=0.05, *, tree=None,
                            max_pairs=None, dense_min=None, stats=None):
     """Eq. 4.1 by cells, in bounded memory (the work of `local_potential`).
@@ -503,6 +507,7 @@ def _onesided_sums(pos, mass, bound, r_out, eps, max_pairs, acc, st):
         s = e
 
 
+@cu.code_units(pos=cu.LENGTH, mass=cu.MASS, r_pot_out=cu.LENGTH, epsilon=cu.LENGTH)
 def local_potential_naive(pos, mass, r_pot_out=2.0, epsilon=0.05):
     """Eq. 4.1 by brute force over all pairs (O(N^2); the benchmark baseline).
 
@@ -524,6 +529,8 @@ def local_potential_naive(pos, mass, r_pot_out=2.0, epsilon=0.05):
     return cu.G * phi
 
 
+@cu.code_units(r_k=cu.LENGTH, r_sinks=cu.LENGTH, m_sinks=cu.MASS, r_pot_out=cu.LENGTH,
+               epsilon=cu.LENGTH)
 def enclosed_potential(r_k, r_sinks, m_sinks, r_pot_out=2.0, epsilon=0.05,
                        form="spherical", beyond="flat"):
     """Enclosed potential of candidates relative to a centre (thesis eq. 4.2).
@@ -591,6 +598,7 @@ def _sink_arrays(snap, ids=None):
             np.asarray(s["mass"], float)[live])
 
 
+@cu.code_units(r_pot_out=cu.LENGTH, epsilon=cu.LENGTH)
 def potential_change_data(series, r_pot_out=2.0, epsilon=0.05):
     """The data of thesis Fig. 4.1: how local potentials change between snapshots.
 
@@ -670,12 +678,11 @@ def potential_change_table(steps):
           else pd.DataFrame({c: pd.Series(dtype=float) for c in cols}))
     df["phi_mean_cgs"] = 0.5 * (df["phi0_cgs"] + df["phi1_cgs"])
     df["ratio"] = df["phi1_cgs"] / df["phi0_cgs"]
-    df.attrs["units"] = {"t0": "Myr", "t1": "Myr", "phi0_cgs": "cm2 s-2",
-                         "phi1_cgs": "cm2 s-2", "phi_mean_cgs": "cm2 s-2",
-                         "ratio": "dimensionless"}
+    cc.annotate(df, "potential_change")
     return df
 
 
+@cu.code_units(bins=cu.POTENTIAL_CGS_UNIT)
 def potential_change_scatter(data, bins=None):
     """Scatter of the Fig. 4.1 ratio in bins of the mean potential.
 

@@ -28,6 +28,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from .core import columns as cc
 from .core import units as cu
 from .reservoirs import reservoir_state
 
@@ -36,6 +37,7 @@ __all__ = ["t_clump", "t_core", "t_flow", "t_depl", "timescale_table",
            "default_density_bins"]
 
 
+@cu.code_units(rho=cu.DENSITY)
 def t_clump(rho):
     """Clump (free-fall) collapse time sqrt(3 pi / (32 G rho)) [Myr], eq. 5.1.
 
@@ -47,6 +49,7 @@ def t_clump(rho):
     return cu.freefall_time(rho)
 
 
+@cu.code_units(d=cu.LENGTH, m_enc=cu.MASS)
 def t_core(d, m_enc):
     """Core collapse time sqrt(d^3 / (G M)) [Myr], eq. 5.2.
 
@@ -63,6 +66,7 @@ def t_core(d, m_enc):
         return np.sqrt(d**3 / (cu.G * m))
 
 
+@cu.code_units(d=cu.LENGTH, v_flow=cu.VELOCITY)
 def t_flow(d, v_flow):
     """Flow time d / v_flow [Myr], eq. 5.3; +inf where v_flow <= 0 (receding).
 
@@ -79,15 +83,21 @@ def t_flow(d, v_flow):
         return np.where(v > 0, d / np.where(v > 0, v, 1.0), np.inf)
 
 
+@cu.code_units(t_acc=cu.TIME, t=cu.TIME)
 def t_depl(t_acc, t):
-    """Depletion time t_acc - t [Myr], eq. 5.4."""
+    """Depletion time t_acc - t [Myr], eq. 5.4.
+
+    Parameters
+    ----------
+    t_acc : array_like or Quantity
+        Accretion times [Myr].
+    t : float or Quantity
+        Time of the snapshot [Myr].
+    """
     return np.asarray(t_acc, dtype=float) - float(t)
 
 
-TS_UNITS = {"gas_id": "", "sink_id": "", "rho": "Msun/pc3", "n": "cm-3", "mass": "Msun",
-            "d_sink": "pc", "v_flow": "pc/Myr", "m_enc": "Msun", "t_acc": "Myr",
-            "t_clump": "Myr", "t_core": "Myr", "t_flow": "Myr", "t_depl": "Myr",
-            "r_clump": "", "r_core": "", "r_flow": "", "receding": "", "centre": ""}
+TS_UNITS = cc.schema("timescales")
 
 
 def timescale_table(snap, history, *, mu=cu.MU_DEFAULT):
@@ -135,17 +145,19 @@ def timescale_table(snap, history, *, mu=cu.MU_DEFAULT):
             "t_clump": tcl, "t_core": tco, "t_flow": tfl, "t_depl": tde,
             "r_clump": tcl / tde, "r_core": tco / tde, "r_flow": tfl / tde,
             "receding": ~centre & ~(vf > 0), "centre": centre})
-    df.attrs["units"] = dict(TS_UNITS)
+    cc.annotate(df, "timescales")
     df.attrs["time"] = t
     return df
 
 
+@cu.code_units(n_min=cu.NUMBER_DENSITY_CGS_UNIT, n_max=cu.NUMBER_DENSITY_CGS_UNIT)
 def default_density_bins(n_min=1e-2, n_max=1e7, per_decade=4):
     """Log-spaced number-density bin edges [cm^-3] (default 1e-2-1e7, 4 per decade)."""
     k = int(round(np.log10(n_max / n_min) * per_decade))
     return np.geomspace(n_min, n_max, k + 1)
 
 
+@cu.code_units(bins=cu.NUMBER_DENSITY_CGS_UNIT)
 def binned_ratios(table, bins=None):
     """Mean t_pred / t_depl per density bin (Fig. 5.7).
 
@@ -182,10 +194,11 @@ def binned_ratios(table, bins=None):
         row["frac_receding"] = float(tb["receding"].to_numpy()[sel].mean()) if sel.any() else np.nan
         rows.append(row)
     out = pd.DataFrame(rows)
-    out.attrs["units"] = {"n_lo": "cm-3", "n_hi": "cm-3", "n_mid": "cm-3"}
+    cc.annotate(out, "timescale_bins")
     return out
 
 
+@cu.code_units(m_acc=cu.MASS, m_all=cu.MASS, t=cu.TIME, t_ff=cu.TIME)
 def sfe_per_freefall(m_acc, m_all, t, t_ff):
     """Star formation efficiency per free-fall time, eq. 5.5: (M_acc / M_all) / (t / t_ff).
 
@@ -204,6 +217,7 @@ def sfe_per_freefall(m_acc, m_all, t, t_ff):
         return (m_acc / m_all) / (float(t) / np.asarray(t_ff, dtype=float))
 
 
+@cu.code_units(times=cu.TIME, bins=cu.NUMBER_DENSITY_CGS_UNIT)
 def density_mass_table(snap, history, times=(0.5, 1.0, 2.0, 5.0), bins=None, *,
                        mu=cu.MU_DEFAULT):
     """Mass per density bin of all gas and of gas accreted within each time (Figs. 5.8, 5.9).
@@ -249,16 +263,12 @@ def density_mass_table(snap, history, times=(0.5, 1.0, 2.0, 5.0), bins=None, *,
            "t_ff": cu.freefall_time(rho_mid),
            "m_all": np.bincount(b[inside], m[inside], minlength=nb),
            "m_acc": np.bincount(b[inside & later], m[inside & later], minlength=nb)}
-    units = {"n_lo": "cm-3", "n_hi": "cm-3", "n_mid": "cm-3", "t_ff": "Myr",
-             "m_all": "Msun", "m_acc": "Msun"}
     for T in times:
         sel = inside & later & (tac - t <= T)
         mt = np.bincount(b[sel], m[sel], minlength=nb)
         out[f"m_acc_{T:g}"] = mt
         out[f"sfe_ff_{T:g}"] = sfe_per_freefall(mt, out["m_all"], T, out["t_ff"])
-        units[f"m_acc_{T:g}"] = "Msun"
-        units[f"sfe_ff_{T:g}"] = ""
     df = pd.DataFrame(out)
-    df.attrs["units"] = units
+    cc.annotate(df, "density_mass")
     df.attrs["times"] = tuple(float(x) for x in times)
     return df
