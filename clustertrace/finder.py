@@ -546,8 +546,8 @@ class _Clusters:
         comx, comy, comz, r2 = self.comx, self.comy, self.comz, self.r_out2
         for a in ax:
             for b in ay:
-                for cc in az:
-                    lst = g.get((a, b, cc))
+                for cz in az:
+                    lst = g.get((a, b, cz))
                     if lst:
                         for c in lst:
                             dx = x - comx[c]
