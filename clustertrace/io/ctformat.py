@@ -200,20 +200,24 @@ def read_snapshot(path) -> Snapshot:
     if not os.path.exists(path):
         raise SnapshotError(path, "file", "an existing file; it does not exist")
     f = open_hdf5(path)
-    with f:
-        if f.attrs.get("format") != FORMAT_NAME:
-            raise FormatError(path, "/.attrs['format']",
-                              f"{FORMAT_NAME!r}, found {f.attrs.get('format')!r}")
-        version = int(f.attrs.get("format_version", -1))
+    with f, h5h.hdf5_errors(path):
+        root = f["/"].id
+        fmt = _root_str(path, root, "format")
+        if fmt != FORMAT_NAME:
+            raise FormatError(path, "/.attrs['format']", f"{FORMAT_NAME!r}, found {fmt!r}")
+        version = int(_root_number(path, root, "format_version"))
         if version != FORMAT_VERSION:
             raise FormatError(path, "/.attrs['format_version']",
                               f"{FORMAT_VERSION}, found {version}")
-        for key in ("time", "time_unit"):
-            if key not in f.attrs:
-                raise SnapshotError(path, f"/.attrs['{key}']", "the attribute; missing")
-        time = float(f.attrs["time"]) * _factor(path, "/.attrs['time_unit']",
-                                                f.attrs["time_unit"], cu.TIME)
-        meta = json.loads(f.attrs.get("meta_json", "{}"))
+        time = float(_root_number(path, root, "time")) * _factor(
+            path, "/.attrs['time_unit']", _root_str(path, root, "time_unit"), cu.TIME)
+        meta = {}
+        if h5h.has_attr(root, "meta_json"):
+            try:
+                meta = json.loads(_root_str(path, root, "meta_json"))
+            except ValueError as exc:
+                raise SnapshotError(path, "/.attrs['meta_json']",
+                                    f"a JSON object; {exc}") from exc
         psets = {}
         units = {}
         for kind in ("gas", "sinks"):
@@ -221,27 +225,28 @@ def read_snapshot(path) -> Snapshot:
                 psets[kind] = ParticleSet(kind, 0, source=path)
                 continue
             grp = f[kind]
+            if not isinstance(grp, h5py.Group):
+                raise SnapshotError(path, f"/{kind}", "a group of columns; found "
+                                    f"{type(grp).__name__}")
             names = list(grp.keys())
-            n = int(grp.attrs["count"]) if "count" in grp.attrs else (
-                grp[names[0]].shape[0] if names else 0)
+            fast = {name: _shape_and_unit(grp, name) for name in names}
+            if h5h.has_attr(grp.id, "count"):
+                try:
+                    n = int(h5h.scalar(grp.id, "count"))
+                except h5h.Unsupported:
+                    raise SnapshotError(path, f"/{kind}.attrs['count']", "an integer "
+                                        "scalar (the particle count)") from None
+            else:
+                n = next((su[0][0] for su in fast.values() if su and su[0]), 0)
             factors = {}
             for name in names:
                 field = f"/{kind}/{name}"
-                fast = _shape_and_unit(grp, name)
-                if fast is None:  # not a plain dataset with a string unit: via h5py
-                    ds = grp[name]
-                    if ds.ndim == 0 or ds.shape[0] != n:
-                        raise SnapshotError(path, field, f"{n} rows (the group count),"
-                                            f" found shape {ds.shape}")
-                    if "unit" not in ds.attrs:
-                        raise SnapshotError(path, f"{field}.attrs['unit']",
-                                            "a unit attribute; missing")
-                    unit = ds.attrs["unit"]
-                else:
-                    shape, unit = fast
-                    if len(shape) == 0 or shape[0] != n:
-                        raise SnapshotError(path, field, f"{n} rows (the group count),"
-                                            f" found shape {shape}")
+                if fast[name] is None:
+                    raise SnapshotError(path, *_why_not_column(grp, name, field))
+                shape, unit = fast[name]
+                if len(shape) == 0 or shape[0] != n:
+                    raise SnapshotError(path, field, f"{n} rows (the group count),"
+                                        f" found shape {shape}")
                 spec = SCHEMAS[kind].get(name)
                 factors[name] = _factor(path, field, unit, spec[2] if spec else None)
                 if unit:
@@ -250,7 +255,7 @@ def read_snapshot(path) -> Snapshot:
                                       source=path)
         events = None
         if "events" in f:
-            since = float(f.attrs.get("events_since", -np.inf))
+            since = float(_root_number(path, root, "events_since", -np.inf))
             events = _EventReader(path, since, time)
     return Snapshot(time, psets["gas"], psets["sinks"], units=units, meta=meta,
                     events=events, path=path, format=FORMAT_NAME)
@@ -259,15 +264,61 @@ def read_snapshot(path) -> Snapshot:
 def _shape_and_unit(grp, name):
     """(shape, unit attribute) of dataset ``grp[name]`` through `hdf5_header`
     (a third of h5py's high-level cost), or None when it is not a dataset with
-    a scalar string ``unit`` attribute."""
+    a scalar string ``unit`` attribute.
+
+    Only these low-level calls touch a column's metadata: h5py's high-level
+    attribute read (``ds.attrs["unit"]``) can crash the interpreter on a
+    damaged attribute (seen in the #17 fuzz campaign), so anything this does
+    not read plainly is an error (`_why_not_column`), never a fallback.
+    """
     try:
-        ds = h5d.open(grp.id, name.encode())
+        ds = h5d.open(grp.id, name.encode("utf-8", "surrogateescape"))
         shape = ds.shape
         return None if shape is None else (shape, h5h.vlen_str(ds, "unit"))
     except Exception:
         return None
 
 
+def _why_not_column(grp, name, field):
+    """(field, expected) of what is wrong with member ``name`` of a column
+    group, for the error."""
+    try:
+        ds = h5d.open(grp.id, name.encode("utf-8", "surrogateescape"))
+    except Exception as exc:
+        return field, f"a column dataset; cannot open it as a dataset ({exc})"
+    if ds.shape is None:
+        return field, "a column dataset; its dataspace is empty (no shape)"
+    if not h5h.has_attr(ds, "unit"):
+        return f"{field}.attrs['unit']", "a unit attribute; missing"
+    return f"{field}.attrs['unit']", "a scalar variable-length string; it is not"
+
+
+def _root_str(path, root, name):
+    try:
+        return h5h.vlen_str(root, name)
+    except h5h.Unsupported:
+        if not h5h.has_attr(root, name):
+            raise SnapshotError(path, f"/.attrs['{name}']", "the attribute; missing") \
+                from None
+        raise SnapshotError(path, f"/.attrs['{name}']", "a scalar string") from None
+
+
+_REQUIRED = object()
+
+
+def _root_number(path, root, name, default=_REQUIRED):
+    try:
+        return h5h.scalar(root, name)
+    except h5h.Unsupported:
+        if not h5h.has_attr(root, name):
+            if default is not _REQUIRED:
+                return default
+            raise SnapshotError(path, f"/.attrs['{name}']", "the attribute; missing") \
+                from None
+        raise SnapshotError(path, f"/.attrs['{name}']", "a numeric scalar") from None
+
+
+@h5h.guarded_loader
 class _Loader:
     """Reads one column of one group on demand (picklable, for dask)."""
 
@@ -289,7 +340,7 @@ class _EventReader:
 
     def __call__(self) -> EventLog:
         path = self.path
-        with h5py.File(path, "r") as f:
+        with h5h.hdf5_errors(path, "/events"), h5py.File(path, "r") as f:
             g = f["events"]
             for sub, names in (("accretion", ("gas_id", "sink_id", "time", "pos",
                                               "vel", "mass")),
@@ -306,7 +357,7 @@ class _EventReader:
             for name in ("time", "pos", "vel", "mass"):
                 ds = a[name]
                 cols[name] = ds[...] * _factor(path, f"/events/accretion/{name}",
-                                               ds.attrs.get("unit", ""),
+                                               _event_unit(path, ds, f"accretion/{name}"),
                                                _EVENT_UNITS[name])
             n = len(a["gas_id"])
             for name, arr in cols.items():
@@ -331,7 +382,8 @@ class _EventReader:
                                     f"{len(sid) + 1} non-decreasing offsets from 0 to"
                                     f" {len(mids)}")
             ctime = c["time"][...] * _factor(path, "/events/sink_creation/time",
-                                             c["time"].attrs.get("unit", ""), cu.TIME)
+                                             _event_unit(path, c["time"],
+                                                         "sink_creation/time"), cu.TIME)
         counts = np.diff(off)
         creation = pd.DataFrame({"sink_id": sid,
                                  "protosink_id": _check_protosinks(path, sid, off,
@@ -340,6 +392,18 @@ class _EventReader:
         members = pd.DataFrame({"sink_id": np.repeat(sid, counts), "gas_id": mids})
         return EventLog(acc, creation, members, t_start=self.t_start,
                         t_end=self.t_end)
+
+
+def _event_unit(path, ds, where):
+    """The ``unit`` attribute of an event dataset ("" when absent), read with
+    the low-level calls only (see `_shape_and_unit`)."""
+    if not h5h.has_attr(ds.id, "unit"):
+        return ""
+    try:
+        return h5h.vlen_str(ds.id, "unit")
+    except h5h.Unsupported:
+        raise SnapshotError(path, f"/events/{where}.attrs['unit']",
+                            "a scalar string") from None
 
 
 def _check_protosinks(path, sid, off, mids, proto):

@@ -54,7 +54,7 @@ import numpy as np
 from ..core.errors import FormatError, SnapshotError
 from ..core.snapshot import ParticleSet, SeriesEntry, Snapshot
 from .fortran import CGSUnits
-from .phantom_hdf5 import guarded, guarded_loader, is_hdf5
+from .hdf5_header import guarded, guarded_loader, starts_like_hdf5
 from . import hdf5_header as h5h
 from .registry import Format, open_hdf5, register
 
@@ -101,7 +101,7 @@ def sniff(path) -> bool:
 
     Of a multi-file snapshot only part 0 is recognised (it opens all parts).
     """
-    if not is_hdf5(path):
+    if not starts_like_hdf5(path):
         return False
     try:
         with h5py.File(path, "r") as f:

@@ -1,4 +1,7 @@
-"""Cheap reads of a few HDF5 attributes, for indexing long series.
+"""What the HDF5 readers share: the error frame that turns h5py's exceptions
+on a damaged file into `SnapshotError` (`hdf5_errors`, `guarded`,
+`guarded_loader`), and cheap reads of a few attributes, for indexing long
+series.
 
 `open_series` reads, of each file, only what orders the series and counts its
 particles (a `~clustertrace.core.snapshot.SeriesEntry`): a handful of attributes.
@@ -19,15 +22,61 @@ it (``float(...)``, ``int(...)``).
 """
 from __future__ import annotations
 
+import functools
 import os
+from contextlib import contextmanager
 
 import numpy as np
 import h5py
 from h5py import h5a, h5f, h5g, h5s, h5t
 
+from ..core.errors import SnapshotError
+
 HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
 
 
+# -------------------------------------------------------------------------
+# the error frame of every HDF5 reader
+# -------------------------------------------------------------------------
+@contextmanager
+def hdf5_errors(path, what="file"):
+    """Turn the errors h5py raises on a corrupt or odd file into SnapshotError."""
+    try:
+        yield
+    except SnapshotError:
+        raise
+    except (OSError, KeyError, RuntimeError, ValueError, TypeError, IndexError,
+            AttributeError, OverflowError) as exc:
+        raise SnapshotError(path, what, "a readable HDF5 file of this format; "
+                            f"{type(exc).__name__}: {exc}") from exc
+
+
+def guarded(fn):
+    """Decorator: run ``fn(path, ...)`` under `hdf5_errors`."""
+    @functools.wraps(fn)
+    def wrapper(path, *args, **kwargs):
+        with hdf5_errors(os.fspath(path)):
+            return fn(path, *args, **kwargs)
+    return wrapper
+
+
+def guarded_loader(cls):
+    """Class decorator: a loader whose ``__call__`` raises only SnapshotError."""
+    call = cls.__call__
+
+    def __call__(self, name):
+        src = getattr(self, "path", None) or (getattr(self, "ctx", None) or
+                                              getattr(self, "c", {})).get("path") \
+            or (getattr(self, "c", {}).get("files") or ["<hdf5>"])[0]
+        with hdf5_errors(src, f"column {name!r}"):
+            return call(self, name)
+    cls.__call__ = __call__
+    return cls
+
+
+# -------------------------------------------------------------------------
+# cheap attribute reads
+# -------------------------------------------------------------------------
 class Unsupported(Exception):
     """The attribute or object is absent or not of a kind read here."""
 

@@ -16,9 +16,7 @@ Mapping (code units pc, Msun, Myr): as for native dumps
 """
 from __future__ import annotations
 
-import functools
 import os
-from contextlib import contextmanager
 
 import h5py
 import numpy as np
@@ -26,10 +24,10 @@ import numpy as np
 from ..core.errors import FormatError, SnapshotError
 from ..core.snapshot import ParticleSet, Snapshot
 from .fortran import CGSUnits
+from .hdf5_header import guarded, guarded_loader, starts_like_hdf5
 from .registry import Format, open_hdf5, register
 
 FORMAT_NAME = "phantom-hdf5"
-_HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
 
 _GAS = {"pos": ("xyz", "length"), "vel": ("vxyz", "velocity"),
         "u": ("u", "energy_per_mass"), "poten": ("poten", "energy_per_mass"),
@@ -41,54 +39,9 @@ _SINKS = {"pos": ("xyz", "length"), "vel": ("vxyz", "velocity"), "mass": ("m", "
           "t_last": ("tlast", "time"), "t_form": ("tbirth", "time")}
 
 
-def is_hdf5(path) -> bool:
-    """True when the file starts with the HDF5 signature."""
-    try:
-        with open(path, "rb") as fh:
-            return fh.read(8) == _HDF5_MAGIC
-    except OSError:
-        return False
-
-
-@contextmanager
-def hdf5_errors(path, what="file"):
-    """Turn the errors h5py raises on a corrupt or odd file into SnapshotError."""
-    try:
-        yield
-    except SnapshotError:
-        raise
-    except (OSError, KeyError, RuntimeError, ValueError, TypeError, IndexError,
-            AttributeError, OverflowError) as exc:
-        raise SnapshotError(path, what, "a readable HDF5 file of this format; "
-                            f"{type(exc).__name__}: {exc}") from exc
-
-
-def guarded(fn):
-    """Decorator: run ``fn(path, ...)`` under `hdf5_errors`."""
-    @functools.wraps(fn)
-    def wrapper(path, *args, **kwargs):
-        with hdf5_errors(os.fspath(path)):
-            return fn(path, *args, **kwargs)
-    return wrapper
-
-
-def guarded_loader(cls):
-    """Class decorator: a loader whose ``__call__`` raises only SnapshotError."""
-    call = cls.__call__
-
-    def __call__(self, name):
-        src = getattr(self, "path", None) or (getattr(self, "ctx", None) or
-                                              getattr(self, "c", {})).get("path") \
-            or (getattr(self, "c", {}).get("files") or ["<hdf5>"])[0]
-        with hdf5_errors(src, f"column {name!r}"):
-            return call(self, name)
-    cls.__call__ = __call__
-    return cls
-
-
 def sniff(path) -> bool:
     """HDF5 with ``/header`` and ``/particles`` groups and Phantom unit values."""
-    if not is_hdf5(path):
+    if not starts_like_hdf5(path):
         return False
     try:
         with h5py.File(path, "r") as f:

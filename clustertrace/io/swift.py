@@ -35,7 +35,7 @@ from ..core.errors import FormatError, SnapshotError
 from ..core.snapshot import ParticleSet, Snapshot
 from .fortran import CGSUnits
 from .gadget import is_swift
-from .phantom_hdf5 import guarded, guarded_loader, is_hdf5
+from .hdf5_header import guarded, guarded_loader, starts_like_hdf5
 from .registry import Format, open_hdf5, register
 
 FORMAT_NAME = "swift"
@@ -58,7 +58,7 @@ _SINK = {"pos": "Coordinates", "vel": "Velocities", "mass": "Masses",
 
 def sniff(path) -> bool:
     """HDF5 whose Header (or Code group) names SWIFT as the code."""
-    if not is_hdf5(path):
+    if not starts_like_hdf5(path):
         return False
     try:
         with h5py.File(path, "r") as f:
