@@ -29,6 +29,16 @@
  *
  * Far-field terms are summed in single precision where that is safe (see
  * RS_FLOAT_RATIO below), softened pairs always in double. */
+/* Without -ftrapping-math: under it (GCC's default) GCC 12 does not
+ * vectorise a select on a floating-point comparison for AVX2 (the x86-64-v3
+ * clone), only with AVX-512 masks, so the softened pair loops below ran
+ * scalar on CPUs without AVX-512 (measured: 1.6-1.7x slower tree gravity
+ * with SPH softening, N = 1e5, 1 thread).  Nothing here reads or traps
+ * floating-point exception flags; the results change only in the last bits
+ * (summation order of the vector lanes). */
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC optimize("no-trapping-math")
+#endif
 #include <string.h>
 #include "tree_internal.h"
 
