@@ -199,6 +199,61 @@ def test_variable_softening_and_set_softening():
     assert np.max(np.abs(phi - phi_d) / np.abs(phi_d)) < 1e-3
 
 
+def test_pairs_straddling_the_kernel_supports():
+    """Pairs at r just inside and outside 2 h_i and 2 h_j (h_i != h_j, and
+    h = 0 on either side): the near field splits a target's pairs into
+    Newtonian ones (r >= 2 max(h_i, h_j)) and softened ones; each side of
+    the split must give the direct sum's mean of the two kernel laws."""
+    rng = np.random.default_rng(11)
+    hi = 0.1
+    hs = np.array([0.0, 0.05, 0.1, 0.15])
+    r, h = [], []
+    for hj in hs:
+        for edge in {2 * hi, 2 * hj} - {0.0}:
+            for f in (1 - 1e-9, 1 - 1e-3, 1.0, 1 + 1e-3, 1 + 1e-9, 0.5, 1.5):
+                r.append(edge * f)
+                h.append(hj)
+    r, h = np.array(r), np.array(h)
+    u = rng.normal(size=(len(r), 3))
+    x = np.vstack([np.zeros(3), u / np.linalg.norm(u, axis=1)[:, None] * r[:, None]])
+    h = np.concatenate([[hi], h])
+    m = 0.5 + rng.random(len(x))
+    phi_d, acc_d = refsolver.direct_gravity(x, m, h)
+    for theta in (1e-3, DEFAULT_THETA):
+        phi, acc = refsolver.tree_gravity(x, m, h, theta=theta)
+        np.testing.assert_allclose(acc, acc_d, rtol=1e-12, atol=1e-12 * np.abs(acc_d).max())
+        np.testing.assert_allclose(phi, phi_d, rtol=1e-12)
+    # the same target with another softening length, through explicit
+    # targets (a one-point group: its Newtonian sources are summed in single
+    # precision, hence 1e-6; a pair on the wrong side of the split would be
+    # off by more than 1e-3 at r = edge / 2 or 1.5 edge)
+    for ht in (0.0, 0.07, 0.2):
+        t = np.zeros((1, 3))
+        phi_d, acc_d = refsolver.direct_gravity(x, m, h, targets=t, target_softening=ht,
+                                                self_index=[0])
+        phi, acc = refsolver.Tree(x, m, h).gravity(t, ht, self_index=[0])
+        np.testing.assert_allclose(acc, acc_d, rtol=1e-6)
+        np.testing.assert_allclose(phi, phi_d, rtol=1e-6)
+
+
+def test_fully_opened_tree_is_the_direct_sum():
+    """theta -> 0 opens every node: the tree's near-field pair sums (Newtonian
+    and softened parts, variable h with point masses among them, coincident
+    pairs) are then the direct sum, to the single-precision rounding of the
+    Newtonian particles that are far enough (8e-7 of a term)."""
+    rng = np.random.default_rng(12)
+    n = 3000
+    x = rng.random((n, 3))
+    x[10:20] = x[0]                                  # coincident particles
+    h = np.where(rng.random(n) < 0.2, 0.0, 0.01 + 0.1 * rng.random(n))
+    h[10:15] = 0.0
+    m = rng.random(n)
+    phi_d, acc_d = refsolver.direct_gravity(x, m, h)
+    phi, acc = refsolver.tree_gravity(x, m, h, theta=1e-3)
+    assert np.max(rel_err(acc, acc_d)) < 1e-5
+    np.testing.assert_allclose(phi, phi_d, rtol=1e-6)
+
+
 def test_momentum_conservation():
     """Tree forces are not exactly antisymmetric, so sum m a != 0 exactly.
 

@@ -15,7 +15,9 @@
  * 2 max(h_target, h_node) of the group's box, so that every softened pair is
  * summed particle by particle.  Particles of an opened leaf that lie beyond
  * 2 max(h_target, h_j) of the whole group box go to a Newtonian list, the
- * rest to the softened one.
+ * rest to the "near" one; each target splits the near list again, pair by
+ * pair, into Newtonian pairs and the softened ones (r < 2 max(h_i, h_j)),
+ * which alone get the kernel law (eval_target).
  *
  * Walks are shared in two levels: the groups of one "super-group" (up to
  * RS_SUPER_GROUPS groups, the largest tree nodes holding at most that many
@@ -125,6 +127,8 @@ typedef struct {
     fsoa ffar;     /* the same in single precision */
     soa near;      /* particles that may be softened: x, y, z, m, h, 1/h */
     long *nj; long njcap; /* Morton index of each near particle (self skip) */
+    long *inside, *sel; /* scratch of eval_target (njcap each): softened
+                           pair marks, their indices */
     double nhmin, nhmax;  /* smallest and largest h of the near particles */
     fscale sc;     /* of fnodes and ffar: the group box's centre */
 } ilist;
@@ -140,7 +144,7 @@ static void ilist_init(ilist *L)
 static void ilist_free(ilist *L)
 {
     soa_free(&L->nodes); fsoa_free(&L->fnodes); soa_free(&L->far); fsoa_free(&L->ffar);
-    soa_free(&L->near); free(L->nj);
+    soa_free(&L->near); free(L->nj); free(L->sel); free(L->inside);
 }
 
 /* Origin and scales for a box [lo, hi]; returns its diagonal. */
@@ -256,9 +260,15 @@ static int walk_group(const rs_tree *t, const double *lo, const double *hi, doub
                     || fsoa_reserve(&L->ffar, L->ffar.n + nd->count)
                     || soa_reserve(&L->near, L->near.n + nd->count)) return RS_ENOMEM;
                 if (L->near.cap > L->njcap) {
-                    long *p = (long *)realloc(L->nj, (size_t)L->near.cap * sizeof(long));
-                    if (!p) return RS_ENOMEM;
-                    L->nj = p; L->njcap = L->near.cap;
+                    size_t nc = (size_t)L->near.cap;
+                    long *p = (long *)realloc(L->nj, nc * sizeof(long));
+                    if (p) L->nj = p;
+                    long *c = (long *)realloc(L->inside, nc * sizeof(long));
+                    if (c) L->inside = c;
+                    long *q = (long *)realloc(L->sel, nc * sizeof(long));
+                    if (q) L->sel = q;
+                    if (!p || !c || !q) return RS_ENOMEM;
+                    L->njcap = L->near.cap;
                 }
                 for (long j = nd->first; j < nd->first + nd->count; j++) {
                     const double *xj = t->x + 3 * j;
@@ -383,44 +393,73 @@ static void eval_target(const ilist *L, const shlist *sh, const double *x, doubl
     far_terms(&sh->nodes, NULL, tx, ty, tz, s);
     far_terms(&L->nodes, &L->far, tx, ty, tz, s);
     double p = s[0], ax = s[1], ay = s[2], az = s[3];
-    {   /* particles that may be softened: the pair law (thesis eqs.
-         * 2.30-2.31, mean of the two kernel laws as rs_direct_gravity)
-         * without branches, so that it vectorises; the own term skipped */
+    {   /* particles that may be softened, in two passes.  The near list
+         * holds every particle within 2 max h of the whole group's box, but
+         * only about a tenth of them is within a kernel support of one
+         * target (N = 1e5, SPH h, groups of 64: 57 of 504).  Pass 1, one
+         * SIMD loop over the list: pairs with r >= 2 max(h_i, h_j) are
+         * Newtonian (-m/r, -m r/r^3) and summed at once; the others are
+         * marked and copied (branch-free compaction) to a contiguous
+         * scratch list.  Pass 2, a SIMD loop over that list: the softened
+         * pair law (thesis eqs. 2.30-2.31, mean of the two kernel laws as
+         * rs_direct_gravity), without branches.  A pair is summed by one of
+         * the two laws only, so there is no cancellation at small r.  The
+         * own term (Morton index skip) is in neither. */
         const soa *a = &L->near;
         const double *px = a->f[0], *py = a->f[1], *pz = a->f[2], *pm = a->f[3],
                      *ph = a->f[4], *phinv = a->f[5];
         const long *nj = L->nj;
+        long *inside = L->inside, *sel = L->sel;
         const long np = a->n;
         const double hiinv = hi > 0.0 ? 1.0 / hi : 0.0;
+        double pn = 0.0, axn = 0.0, ayn = 0.0, azn = 0.0;
+#pragma omp simd reduction(+:pn, axn, ayn, azn)
+        for (long k = 0; k < np; k++) {
+            double dx = tx - px[k], dy = ty - py[k], dz = tz - pz[k];
+            double r2 = dx * dx + dy * dy + dz * dz;
+            double hm = hi > ph[k] ? hi : ph[k];
+            int other = nj[k] != skip;
+            int in = r2 < 4.0 * hm * hm;           /* inside a kernel support */
+            inside[k] = in && other;
+            int use = !in && r2 > 0.0 && other;
+            double rinv = 1.0 / sqrt(r2 > 0.0 ? r2 : 1.0);
+            double m = use ? pm[k] : 0.0, mr = m * rinv, mr3 = mr * rinv * rinv;
+            pn -= mr;
+            axn -= mr3 * dx; ayn -= mr3 * dy; azn -= mr3 * dz;
+        }
+        p += pn; ax += axn; ay += ayn; az += azn;
+        long ns = 0;
+        for (long k = 0; k < np; k++) { sel[ns] = k; ns += inside[k]; }
+        /* a marked pair has r < 2 max(h_i, h_j), so one of the two is > 0 */
         if (L->nhmin == hi && L->nhmax == hi) {
             /* every pair has the same softening length: one law */
 #pragma omp simd reduction(+:p, ax, ay, az)
-            for (long k = 0; k < np; k++) {
+            for (long c = 0; c < ns; c++) {
+                long k = sel[c];
                 double dx = tx - px[k], dy = ty - py[k], dz = tz - pz[k];
                 double r2 = dx * dx + dy * dy + dz * dz;
-                int use = (r2 > 0.0 || hi > 0.0) && nj[k] != skip;
                 double rinv = 1.0 / sqrt(r2 > 0.0 ? r2 : 1.0), pk, fr;
                 rs_pair_law_vec(r2 * rinv, rinv, hi, hiinv, &pk, &fr);
-                double m = use ? pm[k] : 0.0;
+                double m = pm[k];
                 p += m * pk;
                 ax -= m * fr * dx; ay -= m * fr * dy; az -= m * fr * dz;
             }
         } else {
             /* the two laws averaged: (hi, hj) if both are softened, else the
-             * one softened law twice, else the Newtonian law twice */
+             * one softened law twice */
 #pragma omp simd reduction(+:p, ax, ay, az)
-            for (long k = 0; k < np; k++) {
+            for (long c = 0; c < ns; c++) {
+                long k = sel[c];
                 double dx = tx - px[k], dy = ty - py[k], dz = tz - pz[k];
                 double r2 = dx * dx + dy * dy + dz * dz;
                 double hj = ph[k], hjinv = phinv[k];
                 double hA = hi > 0.0 ? hi : hj, iA = hi > 0.0 ? hiinv : hjinv;
                 double hB = hj > 0.0 ? hj : hi, iB = hj > 0.0 ? hjinv : hiinv;
-                int use = (r2 > 0.0 || hA > 0.0) && nj[k] != skip;
                 double rinv = 1.0 / sqrt(r2 > 0.0 ? r2 : 1.0), r = r2 * rinv;
                 double pA, fA, pB, fB;
                 rs_pair_law_vec(r, rinv, hA, iA, &pA, &fA);
                 rs_pair_law_vec(r, rinv, hB, iB, &pB, &fB);
-                double m = use ? pm[k] : 0.0;
+                double m = pm[k];
                 p += m * 0.5 * (pA + pB);
                 double mf = m * 0.5 * (fA + fB);
                 ax -= mf * dx; ay -= mf * dy; az -= mf * dz;
