@@ -24,15 +24,25 @@ OUT = os.path.join(HERE, "results", "direct_gravity.json")
 def machine_info():
     """Machine description stored with every benchmark result."""
     cpu = platform.processor()
+    flags = set()
     try:
         with open("/proc/cpuinfo") as fh:
             for line in fh:
-                if line.startswith("model name"):
+                if line.startswith("model name") and cpu == platform.processor():
                     cpu = line.split(":", 1)[1].strip()
-                    break
+                if line.startswith("flags") and not flags:
+                    flags = set(line.split(":", 1)[1].split())
     except OSError:
         pass
-    return {"cpu": cpu, "ncpu": os.cpu_count(), "platform": platform.platform(),
+    simd = sorted(f for f in flags if f.startswith(("sse", "ssse", "avx", "fma")))
+    # which clone of the library's hot loops GCC's resolver picks (x86-64-v4:
+    # AVX-512 F/BW/CD/DQ/VL; v3: AVX2, FMA, BMI1/2, F16C, LZCNT, MOVBE)
+    v4 = {"avx512f", "avx512bw", "avx512cd", "avx512dq", "avx512vl"}
+    v3 = {"avx2", "fma", "bmi1", "bmi2", "f16c", "abm", "movbe"}
+    level = ("x86-64-v4" if v4 <= flags else "x86-64-v3" if v3 <= flags
+             else "baseline") if flags else None
+    return {"cpu": cpu, "ncpu": os.cpu_count(), "cpu_simd_flags": simd,
+            "clone_level": level, "platform": platform.platform(),
             "python": platform.python_version(), "numpy": np.__version__,
             "refsolver_openmp": refsolver.built_with_openmp(),
             "loadavg_1_5_15": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,

@@ -19,6 +19,19 @@ percentile relative force error is not larger).
 
 Run:  PYTHONPATH=. python benchmarks/bench_tree_gravity.py [--quick] [--sizes 1e5 1e6]
 Writes benchmarks/results/tree_gravity.json.
+
+``--sph`` instead measures the solver's case (issue 19): self-gravity softened
+by SPH smoothing lengths (hfact 1.2, about 58 neighbours in 2h, from
+`refsolver.sph_density`), on the derivative benchmark's uniform sphere and on
+a clumpy distribution (30 Gaussian clumps with 80 % of the mass in a uniform
+sphere's volume), at theta 0.5 and 0.7, 1 and all threads: seconds per call
+(median of ``--repeat`` calls, tree built once), the same tree with h = 0 in
+the same process (plain gravity, the reference ratio), and median / 99th
+percentile force errors against `refsolver.direct_gravity` at 2000 particles.
+``--compare PATH`` runs the same timings alternately with the refsolver found
+under PATH (e.g. a copy of an older build) in a subprocess, ``--rounds``
+times, and reports PATH's time over this build's per round (min / median /
+max).  Writes benchmarks/results/tree_gravity_sph.json.
 """
 from __future__ import annotations
 
@@ -37,6 +50,7 @@ from bench_direct_gravity import machine_info  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 OUT = os.path.join(HERE, "results", "tree_gravity.json")
+OUT_SPH = os.path.join(HERE, "results", "tree_gravity_sph.json")
 
 
 def uniform_sphere(n, rng):
@@ -59,11 +73,134 @@ def timed(fn, repeat):
     return best, out
 
 
+def clumpy(n, rng):
+    """30 Gaussian clumps (Pareto masses, sizes 0.01-0.09) holding 80 % of the
+    particles, the rest a uniform sphere of radius 1."""
+    w = rng.pareto(1.5, 30) + 1
+    cnt = rng.multinomial(int(0.8 * n), w / w.sum())
+    parts = [uniform_sphere(n - cnt.sum(), rng)]
+    for c in cnt:
+        cen = uniform_sphere(1, rng)[0] * 0.9
+        parts.append(cen + (0.01 + 0.08 * rng.random()) * rng.normal(size=(c, 3)))
+    return np.concatenate(parts)
+
+
+def sph_setup(kind, n):
+    """Positions, masses (1000 Msun in all) and converged SPH h (hfact 1.2)."""
+    rng = np.random.default_rng(5)
+    x = uniform_sphere(n, rng) if kind == "sphere" else clumpy(n, rng)
+    m = np.full(n, 1000.0 / n)
+    h0 = np.full(n, 1.2 * (4 / 3 * np.pi / n) ** (1 / 3))
+    h = refsolver.sph_density(x, m, h0)[1]
+    return x, m, np.asarray(h, dtype=float)
+
+
+def sph_times(n, threads, thetas, repeat, cache):
+    """{(kind, threads, theta, softened): seconds per call}, median of repeat."""
+    out = {}
+    for kind in ("sphere", "clumpy"):
+        f = os.path.join(cache, f"sph_{kind}_{n}.npz") if cache else None
+        if f and os.path.exists(f):
+            d = np.load(f)
+            x, m, h = d["x"], d["m"], d["h"]
+        else:
+            x, m, h = sph_setup(kind, n)
+            if f:
+                np.savez(f, x=x, m=m, h=h)
+        for nt in threads:
+            refsolver.set_threads(nt)
+            for soft in (True, False):
+                tree = refsolver.Tree(x, m, h if soft else np.zeros(n))
+                for th in thetas:
+                    tree.gravity(theta=th)
+                    ts = []
+                    for _ in range(repeat):
+                        t0 = time.perf_counter()
+                        tree.gravity(theta=th)
+                        ts.append(time.perf_counter() - t0)
+                    out[f"{kind}|{nt}|{th}|{int(soft)}"] = float(np.median(ts))
+    return out
+
+
+def sph_main(args):
+    import subprocess
+    import tempfile
+    sizes = [int(s) for s in args.sizes]
+    threads = sorted({1, refsolver.max_threads()})
+    thetas = [0.5, 0.7]
+    cache = tempfile.mkdtemp(prefix="bench_tree_sph_")
+    rows, errs = [], []
+    for n in sizes:
+        # accuracy of this build against direct summation
+        for kind in ("sphere", "clumpy"):
+            sph_times(n, [threads[-1]], thetas[:1], 1, cache)   # writes the cache
+            d = np.load(os.path.join(cache, f"sph_{kind}_{n}.npz"))
+            x, m, h = d["x"], d["m"], d["h"]
+            idx = np.random.default_rng(1).choice(n, 2000, replace=False)
+            _, ref = refsolver.direct_gravity(x, m, h, targets=x[idx],
+                                              target_softening=h[idx], self_index=idx)
+            tree = refsolver.Tree(x, m, h)
+            for th in thetas:
+                _, acc = tree.gravity(theta=th)
+                med, p99 = errors(acc[idx], ref)
+                errs.append({"n": n, "setup": kind, "theta": th, "err_median": med,
+                             "err_p99": p99, "median_h": float(np.median(h))})
+                print(f"N={n:8d} {kind:6s} theta={th:.2f} error med {med:.3e} p99 {p99:.3e}",
+                      flush=True)
+        new_r, old_r = [], []
+        for r in range(max(1, args.rounds)):
+            new_r.append(sph_times(n, threads, thetas, args.repeat, cache))
+            if args.compare:
+                code = ("import sys, json; sys.path.insert(0, %r); sys.path.insert(1, %r); "
+                        "import bench_tree_gravity as b; "
+                        "print(json.dumps(b.sph_times(%d, %r, %r, %d, %r)))"
+                        % (args.compare, HERE, n, threads, thetas, args.repeat, cache))
+                o = subprocess.run([sys.executable, "-c", code], capture_output=True,
+                                   text=True, check=True, cwd=tempfile.gettempdir())
+                old_r.append(json.loads(o.stdout.strip().splitlines()[-1]))
+        for key in new_r[0]:
+            kind, nt, th, soft = key.split("|")
+            t = np.array([d[key] for d in new_r])
+            row = {"n": n, "setup": kind, "threads": int(nt), "theta": float(th),
+                   "softened": bool(int(soft)), "us_per_particle": 1e6 * float(np.median(t)) / n}
+            plain = np.array([d[f"{kind}|{nt}|{th}|0"] for d in new_r])
+            row["softened_over_plain"] = float(np.median(t / plain))
+            if old_r:
+                q = np.array([o[key] for o in old_r]) / t
+                row["compare_us_per_particle"] = 1e6 * float(np.median([o[key] for o in old_r])) / n
+                row["compare_over_this"] = [float(q.min()), float(np.median(q)), float(q.max())]
+            rows.append(row)
+            print(f"N={n:8d} {kind:6s} thr={nt} theta={th} {'soft ' if int(soft) else 'plain'} "
+                  f"{row['us_per_particle']:6.2f} us/p  soft/plain {row['softened_over_plain']:.2f}"
+                  + (f"  compare/this min {q.min():.2f} med {np.median(q):.2f} max {q.max():.2f}"
+                     if old_r else ""), flush=True)
+    res = {"benchmark": "tree_gravity_sph", "machine": machine_info(),
+           "compare": args.compare, "rounds": args.rounds, "repeat": args.repeat,
+           "setup": "uniform sphere R=1 (and clumpy), 1000 Msun, SPH h (hfact 1.2) as "
+                    "softening, G=1; seconds per tree_gravity call on a built tree, "
+                    "median of repeat, rounds interleaved with the compared build",
+           "errors": errs, "runs": rows}
+    out = args.out or OUT_SPH
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    with open(out + ".tmp", "w") as fh:
+        json.dump(res, fh, indent=2)
+    os.replace(out + ".tmp", out)
+    print("wrote", out)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--sizes", nargs="*", type=float, default=[1e5, 1e6])
     ap.add_argument("--quick", action="store_true", help="N = 2e4 only, fewer runs")
+    ap.add_argument("--sph", action="store_true", help="SPH-softened self-gravity (see above)")
+    ap.add_argument("--compare", default=None, help="with --sph: path of another refsolver")
+    ap.add_argument("--rounds", type=int, default=3, help="with --sph: interleaved rounds")
+    ap.add_argument("--repeat", type=int, default=3, help="with --sph: calls per timing")
+    ap.add_argument("--out", default=None, help="with --sph: output JSON (default "
+                    "results/tree_gravity_sph.json)")
     args = ap.parse_args(argv)
+    if args.sph:
+        return sph_main(args)
     import numba
     import pytreegrav
 
