@@ -399,8 +399,9 @@ static void eval_target(const ilist *L, const shlist *sh, const double *x, doubl
          * target (N = 1e5, SPH h, groups of 64: 57 of 504).  Pass 1, one
          * SIMD loop over the list: pairs with r >= 2 max(h_i, h_j) are
          * Newtonian (-m/r, -m r/r^3) and summed at once; the others are
-         * marked and copied (branch-free compaction) to a contiguous
-         * scratch list.  Pass 2, a SIMD loop over that list: the softened
+         * marked, and a branch-free compaction lists their indices (copying
+         * their data instead was slower: six stores per candidate).
+         * Pass 2, a SIMD loop over those indices: the softened
          * pair law (thesis eqs. 2.30-2.31, mean of the two kernel laws as
          * rs_direct_gravity), without branches.  A pair is summed by one of
          * the two laws only, so there is no cancellation at small r.  The
