@@ -180,6 +180,8 @@ def sph_main(args):
                     "softening, G=1; seconds per tree_gravity call on a built tree, "
                     "median of repeat, rounds interleaved with the compared build",
            "errors": errs, "runs": rows}
+    import shutil
+    shutil.rmtree(cache, ignore_errors=True)
     out = args.out or OUT_SPH
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     with open(out + ".tmp", "w") as fh:
