@@ -177,7 +177,9 @@ def index(path, **kwargs) -> SeriesEntry | None:
         counts = []
         for kind in ("gas", "sinks"):
             grp = h5h.group(root, kind)
-            counts.append(0 if grp is None else int(h5h.scalar(grp, "count")))
+            if grp is None:          # not plainly ours: the reader says why
+                return None
+            counts.append(int(h5h.scalar(grp, "count")))
         return SeriesEntry(path, time, FORMAT_NAME, counts[0], counts[1],
                            h5h.has_link(root, "events"))
 
@@ -221,9 +223,9 @@ def read_snapshot(path) -> Snapshot:
         psets = {}
         units = {}
         for kind in ("gas", "sinks"):
-            if kind not in f:
-                psets[kind] = ParticleSet(kind, 0, source=path)
-                continue
+            if kind not in f:     # write_snapshot always writes both groups
+                raise SnapshotError(path, f"/{kind}", "the group (written even when "
+                                    "empty); missing")
             grp = f[kind]
             if not isinstance(grp, h5py.Group):
                 raise SnapshotError(path, f"/{kind}", "a group of columns; found "
