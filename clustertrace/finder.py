@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import math
 from bisect import bisect_left, bisect_right
+import dataclasses
 from dataclasses import dataclass, field, fields, asdict
 
 import numpy as np
@@ -47,6 +48,7 @@ import astropy.units as u
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 
+from .calibration import THESIS_PHI_BG
 from .core import units as cu
 from .potentials import BEYOND_FORMS, ENCLOSED_FORMS, local_potential_sorted, spatial_order
 
@@ -69,7 +71,8 @@ class FinderParameters:
     ----------
     phi_bg : float or Quantity
         Background threshold of the local potential.  A plain number is in
-        cm^2 s^-2 (the thesis unit), default -1e11.  Sinks with a local
+        cm^2 s^-2 (the thesis unit), default
+        `clustertrace.calibration.THESIS_PHI_BG` (-1e11).  Sinks with a local
         potential above it (or equal to zero) take no part.
     ratio : float
         Critical ratio Phi_local / Phi_enc; a sink joins a cluster when its
@@ -96,7 +99,7 @@ class FinderParameters:
         needs velocities).
     """
 
-    phi_bg: float = -1e11
+    phi_bg: float = THESIS_PHI_BG
     ratio: float = 2.0
     r_pot_out: float = 2.0
     epsilon: float = 0.05
@@ -135,10 +138,39 @@ class FinderParameters:
         return float(cu.potential_from_cgs(self.phi_bg))
 
     def replace(self, **changes) -> "FinderParameters":
-        """A copy with some parameters changed."""
-        d = asdict(self)
-        d.update(changes)
-        return FinderParameters(**d)
+        """A copy with some parameters changed (checked again)."""
+        return dataclasses.replace(self, **changes)
+
+    #: The `FinderParameters` fields each finder method takes: the potential
+    #: method all of them, the comparison finders (`clustertrace.finders_alt`)
+    #: only the minimum-size and boundness cuts that follow every method.
+    METHOD_KEYS = {"potential": ("phi_bg", "ratio", "r_pot_out", "epsilon", "min_members",
+                                 "enclosed", "beyond", "check_bound"),
+                   "fof": ("min_members", "epsilon", "check_bound"),
+                   "hdbscan": ("min_members", "epsilon", "check_bound")}
+
+    def keywords(self, method="potential") -> dict:
+        """The keyword arguments of `find_clusters` for ``method``.
+
+        Parameters
+        ----------
+        method : {"potential", "fof", "hdbscan"}
+            The finder.
+
+        Returns
+        -------
+        dict
+            ``{field: value}`` of the fields ``method`` takes
+            (`METHOD_KEYS`), in code units (``phi_bg`` in cm^2 s^-2).
+
+        Raises
+        ------
+        ValueError
+            An unknown method.
+        """
+        if method not in self.METHOD_KEYS:
+            raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
+        return {k: getattr(self, k) for k in self.METHOD_KEYS[method]}
 
 
 @dataclass

@@ -3,10 +3,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from clustertrace.calibration import THESIS_PHI_BG
+
 from .style import new_figure
 
 
-def fig_4_1(change, *, phi_bg=-1e11):
+def fig_4_1(change, *, phi_bg=THESIS_PHI_BG):
     """Fig. 4.1: ratio of local potentials at successive snapshots vs their mean.
 
     Parameters
@@ -15,7 +17,8 @@ def fig_4_1(change, *, phi_bg=-1e11):
         ``phi_mean_cgs`` [cm^2 s^-2] and ``ratio`` per sink and snapshot pair
         (`clustertrace.potential_change_data` or the pipeline's table).
     phi_bg : float
-        Background threshold to mark [cm^2 s^-2].
+        Background threshold to mark [cm^2 s^-2] (default the thesis's,
+        `clustertrace.calibration.THESIS_PHI_BG`).
     """
     fig, ax = new_figure()
     ok = (change["phi_mean_cgs"] < 0) & np.isfinite(change["ratio"])

@@ -3,7 +3,9 @@
 Every parameter is documented with its unit (code units: pc, Msun, Myr).  A
 parameter set can be read from a TOML file with one table per section
 (``[hydro]``, ``[gravity]``, ...) and changed with dotted ``section.key``
-overrides, the form the command line's ``--set`` uses.  `SimParams.to_dict`
+overrides, the form the command line's ``--set`` uses (parsed and type-checked
+by `clustertrace.core.settings`, the parser the pipeline's configuration
+uses too).  `SimParams.to_dict`
 gives the plain dictionary stored in every snapshot's metadata, so a run can
 be reproduced from its output.
 """
@@ -12,16 +14,11 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
-try:  # Python >= 3.11
-    import tomllib
-except ModuleNotFoundError:  # pragma: no cover
-    import tomli as tomllib
-
-from clustertrace.core.errors import ClustertraceError
+from clustertrace.core import settings
 from clustertrace.core.units import G as G_CODE
 
 
-class ParameterError(ClustertraceError, ValueError):
+class ParameterError(settings.SettingError):
     """A parameter name or value is invalid."""
 
 
@@ -304,12 +301,8 @@ class SimParams:
     @classmethod
     def from_toml(cls, path) -> "SimParams":
         """Parameters from a TOML file with one table per section."""
-        try:
-            with open(path, "rb") as fh:
-                d = tomllib.load(fh)
-        except (OSError, tomllib.TOMLDecodeError) as exc:
-            raise ParameterError(f"{path}: cannot read parameters: {exc}") from None
-        return cls.from_dict(d, source=str(path))
+        return cls().updated(settings.read_sections(path, error=ParameterError),
+                             source=str(path))
 
     def updated(self, overrides: dict, *, source="<overrides>") -> "SimParams":
         """A copy with ``{"section.key": value}`` overrides applied."""
@@ -362,17 +355,4 @@ def _coerce(source, key, value, current):
             raise ParameterError(f"{source}: {key} must be three positive lengths [pc], "
                                  f"got {value!r}")
         return box
-    if isinstance(current, bool):
-        if isinstance(value, bool):
-            return value
-        raise ParameterError(f"{source}: {key} must be true or false, got {value!r}")
-    if isinstance(current, (int, float)):
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ParameterError(f"{source}: {key} must be a number, got {value!r}")
-        return type(current)(value) if isinstance(current, float) or float(value).is_integer() \
-            else float(value)
-    if isinstance(current, str):
-        if not isinstance(value, str):
-            raise ParameterError(f"{source}: {key} must be a string, got {value!r}")
-        return value
-    return value
+    return settings.coerce(key, value, current, where=source, error=ParameterError)

@@ -176,7 +176,7 @@ def test_list_settings_and_errors():
     with pytest.raises(ConfigError, match="expected a list of numbers"):
         load_config(overrides=["tables.mass_bins=5"])
     with pytest.raises(ConfigError, match="tables.softening"):
-        pl._softening("soft")
+        load_config(overrides=["tables.softening=soft"])
 
 
 def test_trace_on_the_shared_phantom_run(tmp_path, capsys):

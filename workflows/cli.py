@@ -55,9 +55,9 @@ def _cmd_demo(args):
     from workflows.config import load_config
     from workflows.demo import run_demo
     cfg = load_config(args.config, args.set)
-    user_phi = any(x.split("=", 1)[0].strip() == "finder.phi_bg" for x in args.set)
     return run_demo(args.out, quick=args.quick, t_end=args.t_end, config=cfg,
-                    progress=not args.quiet, phi_bg_from_run=not user_phi)
+                    progress=not args.quiet,
+                    phi_bg_from_run=not cfg.is_set("finder.phi_bg"))
 
 
 def build_parser():

@@ -192,13 +192,13 @@ def scaled_finder(folder, finder_cfg) -> tuple[dict, dict]:
     ----------
     folder : str
         The run's snapshots.
-    finder_cfg : dict
+    finder_cfg : workflows.config.FinderConfig
         The ``[finder]`` configuration (``r_pot_out`` and ``epsilon`` [pc]
         are used).
 
     Returns
     -------
-    cfg : dict
+    cfg : workflows.config.FinderConfig
         ``finder_cfg`` with ``phi_bg`` replaced [cm^2 s^-2].
     scaling : dict
         How it was chosen (`choose_phi_bg`).
@@ -212,7 +212,7 @@ def scaled_finder(folder, finder_cfg) -> tuple[dict, dict]:
     info = choose_phi_bg(data, last["pos"] if len(last) else np.zeros((0, 3)),
                          last["mass"] if len(last) else np.zeros(0),
                          r_pot_out=finder_cfg["r_pot_out"], epsilon=finder_cfg["epsilon"])
-    return {**finder_cfg, "phi_bg": info["phi_bg"]}, info
+    return finder_cfg.replace(phi_bg=info["phi_bg"]), info
 
 
 def choose_phi_bg(change, pos, mass, *, r_pot_out=2.0, epsilon=0.05) -> dict:
@@ -273,10 +273,10 @@ def run_demo(out="out", *, quick=False, config=None, progress=True, t_end=None,
         pipeline's stages, ``out/figures/index.html``, ``out/demo.json``.
     quick : bool
         The smaller run (`DEMO_RUNS`).
-    config : dict, optional
+    config : workflows.config.Config, optional
         Pipeline configuration (default `workflows.config.load_config()`);
         its ``finder.phi_bg`` is replaced by the value `choose_phi_bg` reads
-        off the run.
+        off the run unless ``phi_bg_from_run`` is False.
     progress : bool
         Progress bars on stderr.
     t_end : float, optional
@@ -292,11 +292,12 @@ def run_demo(out="out", *, quick=False, config=None, progress=True, t_end=None,
     problem = demo_problem(quick, t_end)
     print(f"[demo] {problem.description}")
     sim_sum = simulate(folder, problem, progress=progress)
-    cfg = copy.deepcopy(config if config is not None else load_config())
+    cfg = config if config is not None else load_config()
     if phi_bg_from_run:
-        cfg["finder"], scaling = scaled_finder(folder, cfg["finder"])
+        finder, scaling = scaled_finder(folder, cfg.finder)
+        cfg = cfg.updated({"finder.phi_bg": finder.phi_bg}, where="demo", explicit=False)
     else:
-        scaling = {"phi_bg": cfg["finder"]["phi_bg"], "method": "user",
+        scaling = {"phi_bg": cfg.finder.phi_bg, "method": "user",
                    "thesis_phi_bg": THESIS_PHI_BG, "rule": "finder.phi_bg as given"}
     t1 = time.perf_counter()
     res = Pipeline(folder, out, cfg, progress=progress).run()

@@ -2,8 +2,9 @@
 
 Parameters come from the problem's defaults, then a TOML file (``--params``,
 one table per section as in `refsolver.params`), then ``--set
-section.key=value`` options (values parsed as TOML, as in
-`workflows.config`; a bare word is a string), then ``--t-end``.  With
+section.key=value`` options (`clustertrace.core.settings`, the parser of
+`workflows.config` too: values parsed as TOML, a bare word is a string),
+then ``--t-end``.  With
 ``--restart SNAP`` or ``--resume`` the base is the snapshot's stored
 parameters instead of the problem's; ``--resume`` finds the last complete
 snapshot of the one run in ``--out`` from the files there, whatever its
@@ -14,11 +15,6 @@ from __future__ import annotations
 
 import os
 import sys
-
-try:  # Python >= 3.11
-    import tomllib
-except ModuleNotFoundError:  # pragma: no cover
-    import tomli as tomllib
 
 
 def add_arguments(parser):
@@ -49,41 +45,27 @@ def add_arguments(parser):
 def parse_set(items) -> dict:
     """``["section.key=value", ...]`` -> ``{"section.key": value}``.
 
+    The one ``--set`` parser of the command line
+    (`clustertrace.core.settings.parse_assignments`, as ``clustertrace trace``
+    and ``demo`` use it); the values are type-checked against the parameters
+    by `refsolver.params.SimParams.updated`.
+
     Raises
     ------
     refsolver.params.ParameterError
         An item is not of the form section.key=value.
     """
+    from clustertrace.core.settings import parse_assignments
     from refsolver.params import ParameterError
-    out = {}
-    for item in items:
-        name, sep, text = item.partition("=")
-        name = name.strip()
-        if not sep or "." not in name:
-            raise ParameterError(f"--set {item!r}: expected section.key=value, e.g. "
-                                 "integrator.tolerance=1e-4")
-        try:
-            value = tomllib.loads(f"v = {text}")["v"]
-        except tomllib.TOMLDecodeError:
-            value = text  # a bare word is a string
-        out[name] = value
-    return out
+    return parse_assignments(items, error=ParameterError,
+                             example="integrator.tolerance=1e-4")
 
 
 def read_params_file(path) -> dict:
     """The ``{"section.key": value}`` overrides of a TOML parameter file."""
+    from clustertrace.core.settings import read_sections
     from refsolver.params import ParameterError
-    try:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise ParameterError(f"{path}: cannot read parameters: {exc}") from None
-    out = {}
-    for section, table in data.items():
-        if not isinstance(table, dict):
-            raise ParameterError(f"{path}: [{section}] must be a table of parameters")
-        out.update({f"{section}.{k}": v for k, v in table.items()})
-    return out
+    return read_sections(path, error=ParameterError)
 
 
 def _overrides(args):
