@@ -41,7 +41,8 @@ def test_rerun_uses_cache_and_matches(tmp_path):
 
 def test_resume_after_kill(tmp_path, monkeypatch):
     write_clumpy_series(tmp_path / "run")
-    real = pl.clusters_task
+    import workflows.stages as stages
+    real = stages.clusters_task
     calls = {"n": 0}
 
     def dies_on_third(*args):
@@ -50,10 +51,10 @@ def test_resume_after_kill(tmp_path, monkeypatch):
             raise KeyboardInterrupt("killed")
         return real(*args)
 
-    monkeypatch.setattr(pl, "clusters_task", dies_on_third)
+    monkeypatch.setattr(stages, "clusters_task", dies_on_third)
     with pytest.raises(KeyboardInterrupt):
         pl.Pipeline(tmp_path / "run", tmp_path / "out", progress=False).run()
-    monkeypatch.setattr(pl, "clusters_task", real)
+    monkeypatch.setattr(stages, "clusters_task", real)
     r = pl.Pipeline(tmp_path / "run", tmp_path / "out", progress=False).run()
     assert r.computed["clusters"] == 2  # the two finished snapshots were kept
     ref = pl.Pipeline(tmp_path / "run", tmp_path / "fresh", progress=False).run()

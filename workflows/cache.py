@@ -48,6 +48,12 @@ def _json_default(obj):
     return str(obj)
 
 
+def plain(obj):
+    """``obj`` with numpy scalars and arrays as Python numbers and lists (the
+    JSON form `make_key` and `atomic_write_json` use)."""
+    return json.loads(json.dumps(obj, default=_json_default))
+
+
 def atomic_write_json(path, obj):
     """Write JSON to ``path`` through a temporary file and a rename."""
     folder = os.path.dirname(os.path.abspath(path))

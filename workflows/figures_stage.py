@@ -27,7 +27,7 @@ from clustertrace import __version__
 from figures import ch4, ch5, ch6, ch7
 from figures.gallery import write_gallery
 from figures.style import save_figure
-from .pipeline import MissingInput, PipelineResult
+from .result import MissingInput, PipelineResult
 
 
 @dataclass
@@ -579,12 +579,12 @@ def draw_figures(result, config=None, source=None, *, numbers=None, progress=Fal
         path), ``skipped`` (number, caption, reason), ``key_numbers``,
         ``seconds``.
     """
-    from .pipeline import Progress
+    from .progress import Progress
     t0 = time.perf_counter()
     if not isinstance(result, PipelineResult):
         result = PipelineResult.from_dir(result)
     if config is not None:
-        result.config = config
+        result.config = config.to_dict() if hasattr(config, "to_dict") else dict(config)
     out = os.path.join(result.out, "figures")
     os.makedirs(out, exist_ok=True)
     prov = {"source": str(source if source is not None else result.source),
