@@ -1,7 +1,7 @@
 """Accuracy of the accretion-history reconstruction on our solver's own runs (issue #6).
 
 For each run (N particles, seed), the reference solver runs the cold turbulent sphere of
-`workflows.sinkseries` (50 Msun in 0.3 pc, alpha_vir = 1, isothermal
+`tests/sinkseries.py` (50 Msun in 0.3 pc, alpha_vir = 1, isothermal
 c_s = 0.1 pc/Myr, sinks with r_out = 0.03 pc, rho_crit = 30 rho0) to
 ``t_end`` t_ff with ``n_out`` snapshots, each holding the exact event log of
 its interval.  Then, at every ``every``-th snapshot, the logs and sink ids
@@ -36,10 +36,11 @@ import time
 import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))  # the fixture
 
 import clustertrace as ct                                             # noqa: E402
 from clustertrace.reconstruct import validate_reconstruction          # noqa: E402
-from workflows.sinkseries import write_sink_series                    # noqa: E402
+from sinkseries import write_sink_series                              # noqa: E402
 
 
 def measure(series, every, t_ff, **kw):
@@ -123,7 +124,7 @@ def main(argv=None):
         if args.folder is None and not args.keep:
             shutil.rmtree(base, ignore_errors=True)
     out = {"benchmark": "accretion-history reconstruction on refsolver runs with exact logs",
-           "problem": "workflows.sinkseries.write_sink_series: cold turbulent isothermal "
+           "problem": "tests/sinkseries.py write_sink_series: cold turbulent isothermal "
                       "sphere, 50 Msun, R = 0.3 pc, |v_k|^2 ~ k^-4 (k = 1..8), alpha_vir = 1, "
                       "c_s = 0.1 pc/Myr; sinks r_out = r_crit = 0.03 pc, r_in = 0.012 pc, "
                       "rho_crit = 30 rho0; snapshots every t_end / n_out",

@@ -1,4 +1,4 @@
-"""A small reference-solver run in which several sinks form and accrete.
+"""Test fixture: a small reference-solver run in which several sinks form and accrete.
 
 A cold, turbulent, self-gravitating isothermal sphere (the set-up of Bate,
 Bonnell & Bromm 2003, scaled down): a uniform glass sphere of mass ``mass``

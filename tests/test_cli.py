@@ -1,6 +1,6 @@
 """The command line: ``clustertrace info`` (the demo: tests/test_demo.py)."""
 from workflows.cli import main
-from workflows.toyseries import write_toy_series
+from toyseries import write_toy_series
 
 
 def test_info_on_series_and_file(tmp_path, capsys):

@@ -5,7 +5,7 @@ import pytest
 
 from clustertrace import open_series
 from clustertrace.history import AccretionHistory
-from workflows.toyseries import write_toy_series
+from toyseries import write_toy_series
 
 
 @pytest.fixture(scope="module")

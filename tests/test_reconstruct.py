@@ -127,7 +127,7 @@ def test_vanished_gas_counts_as_accreted():
 # ------------------------------------------- validation on exact logs
 @pytest.fixture(scope="module")
 def toy(tmp_path_factory):
-    from workflows.toyseries import write_toy_series
+    from toyseries import write_toy_series
     d = tmp_path_factory.mktemp("toy")
     # a compact cloud, so that the toy's nearest-particle accretion stays
     # inside the sinks' accretion radius (0.1 pc); the defaults accrete at

@@ -1,6 +1,6 @@
 """The accretion-history reconstruction validated on our own solver's run (issue #6).
 
-One reference-solver run per module (`workflows.sinkseries.write_sink_series`:
+One reference-solver run per module (`tests/sinkseries.py`, `write_sink_series`:
 a cold turbulent sphere of 2500 particles, 50 Msun in 0.3 pc; 8 sinks form
 from 0.69 t_ff and accrete, several in groups whose accretion radii overlap;
 64 snapshots to 1.3 t_ff, i.e. every 0.02 t_ff = 0.0078 Myr).  Each snapshot
@@ -37,7 +37,7 @@ CADENCES = (1, 2, 4, 8)
 
 @pytest.fixture(scope="module")
 def solver_run(tmp_path_factory):
-    from workflows.sinkseries import write_sink_series
+    from sinkseries import write_sink_series
     folder = tmp_path_factory.mktemp("sinkrun")
     res, info = write_sink_series(str(folder))       # n = 2500, seed 1, 1.3 t_ff, 64 outputs
     return ct.open_series(str(folder)), info, res

@@ -10,7 +10,7 @@ from clustertrace.gravity import potential_energy
 from clustertrace.history import AccretionHistory
 from clustertrace.core.snapshot import Snapshot
 from samples import plummer
-from workflows.toyseries import write_toy_series
+from toyseries import write_toy_series
 
 
 @pytest.fixture(scope="module")

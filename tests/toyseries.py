@@ -1,4 +1,4 @@
-"""A small, seeded snapshot series with exact event logs, made without the solver.
+"""Test fixture: a small, seeded snapshot series with exact event logs, made without the solver.
 
 Gas particles fill a uniform sphere; at each step some gas particles fall into
 the nearest of a few sinks (the sink takes their mass and momentum and moves to
