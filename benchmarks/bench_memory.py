@@ -266,7 +266,7 @@ def _child_main(argv):
     if a.warmup:
         # a tiny run first: every lazy import and cache is in the baseline
         Pipeline(os.path.join(a.warmup, "series"), os.path.join(a.warmup, "out"), cfg,
-                 progress=False).run(stages)
+                 progress=False).run(stages, export=False)
     gc.collect()
     reset = reset_peak_rss()
     base = _proc_status_kb("VmRSS") if reset else _proc_status_kb("VmHWM")
@@ -279,13 +279,15 @@ def _child_main(argv):
         for st in stages:
             reset_peak_rss()
             b, t1 = _proc_status_kb("VmRSS"), time.perf_counter()
-            res = pipe.run((st,))
+            # the stages only: the open-format export of the tables
+            # (workflows.export, after the last stage) is not a stage
+            res = pipe.run((st,), export=False)
             per_stage[st] = {"baseline_kb": b, "peak_kb": _proc_status_kb("VmHWM"),
                              "seconds": time.perf_counter() - t1,
                              "computed": res.computed.get(st, 0)}
         peak = max(v["peak_kb"] for v in per_stage.values())
     else:
-        res = pipe.run(stages)
+        res = pipe.run(stages, export=False)
         peak = _proc_status_kb("VmHWM")
     sec = time.perf_counter() - t0
     maxrss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss

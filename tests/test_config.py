@@ -343,3 +343,22 @@ def test_export_is_atomic_and_skipped_when_unchanged(run):
     assert not (tables / "stale.ecsv").exists()      # a whole new folder, renamed in place
     assert not [p for p in os.listdir(run.out) if p.startswith(".tables")]
     assert not list(tables.rglob(".tmp-*"))
+
+
+def test_docs_list_every_key():
+    """docs/pipeline.md's configuration table has a row for every key."""
+    import re
+    text = (ROOT / "docs" / "pipeline.md").read_text()
+    listed = set()
+    for line in text.splitlines():
+        if not line.startswith("| `"):
+            continue
+        names = re.findall(r"`([a-z_.]+)`", line.split("|")[1])
+        section = None
+        for n in names:
+            if "." in n:
+                section, n = n.split(".", 1)
+            if section in SECTIONS:
+                listed.add(f"{section}.{n}")
+    every = {f"{s}.{k}" for s in SECTIONS for k in Config()[s].keys()}
+    assert every - listed == set()

@@ -282,8 +282,8 @@ def test_cli_simulate_run_restart_resume(tmp_path, fake_modules, capsys):
     ("integrator.tolerence=1e-4", "unknown parameter 'integrator.tolerence'; integrator has"),
     ("integ.tolerance=1e-4", "unknown parameter 'integ.tolerance'; expected section.key"),
     ("integrator.tolerance", "expected section.key=value"),
-    ("integrator.tolerance=fast", "integrator.tolerance must be a number, got 'fast'"),
-    ("integrator.individual=1", "must be true or false"),
+    ("integrator.tolerance=fast", "integrator.tolerance = 'fast': expected a float like 0.001"),
+    ("integrator.individual=1", "integrator.individual = 1: expected a boolean (true or false)"),
 ])
 def test_cli_bad_set_is_a_clear_error(tmp_path, capsys, opt, msg):
     # no problem module needed: the options are checked before anything runs

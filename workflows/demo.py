@@ -185,7 +185,7 @@ def sink_history(folder) -> list:
     return out
 
 
-def scaled_finder(folder, finder_cfg) -> tuple[dict, dict]:
+def scaled_finder(folder, finder_cfg) -> tuple:
     """The ``[finder]`` configuration with Phi_bg chosen for this run.
 
     Parameters
