@@ -1,4 +1,4 @@
-"""A small reference-solver run in which several sinks form and accrete.
+"""Test fixture: a small reference-solver run in which several sinks form and accrete.
 
 A cold, turbulent, self-gravitating isothermal sphere (the set-up of Bate,
 Bonnell & Bromm 2003, scaled down): a uniform glass sphere of mass ``mass``
@@ -94,7 +94,7 @@ def turbulent_sphere(n=2500, *, mass=50.0, radius=0.3, alpha_vir=1.0, cs=0.1, se
     mass : float
         Total mass [Msun].
     radius : float
-        Radius [pc] (a uniform glass sphere, `refsolver.problems.uniform_sphere`).
+        Radius [pc] (a uniform glass sphere, `refsolver.distributions.uniform_sphere`).
     alpha_vir : float
         Virial parameter 2 E_kin / |E_grav| [1], with E_grav = -3/5 G M^2 / R.
     cs : float
@@ -112,7 +112,7 @@ def turbulent_sphere(n=2500, *, mass=50.0, radius=0.3, alpha_vir=1.0, cs=0.1, se
         ``rho0`` [Msun/pc^3], ``t_ff`` [Myr] (of the uniform sphere),
         ``alpha_th`` = E_th / |E_grav| [1], ``m_gas`` [Msun], ``h0`` [pc].
     """
-    from refsolver.problems import uniform_sphere
+    from refsolver.distributions import uniform_sphere
     from refsolver.state import State
 
     pos = uniform_sphere(n, radius, seed)
