@@ -52,4 +52,8 @@ def describe_series(series: SnapshotSeries) -> str:
         rows.append(f"{i:>4} {s.time:>12.6g} {len(s.gas):>10} {len(s.sinks):>8} "
                     f"{acc!s:>10} {cre!s:>9}  {path}")
     rows.append(f"event logs: {'in every snapshot' if n_events == len(series) else ('none' if n_events == 0 else f'in {n_events} of {len(series)}')}")
+    skipped = getattr(series, "skipped", [])
+    if skipped:
+        rows.append(f"skipped (damaged, left out of the series): {len(skipped)}")
+        rows += [f"    {f}: {r}" for f, r in skipped]
     return "\n".join(rows)

@@ -101,6 +101,35 @@ def _imports(mod, path):
                     yield _known(target), a.name, node.lineno
 
 
+def _unresolved():
+    """Imports of our packages that name no module of ours (a stale path such
+    as ``clustertrace.errors`` after the move to ``clustertrace.core``)."""
+    bad = []
+    for mod, path in MODULES.items():
+        is_pkg = path.name == "__init__.py"
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                if node.level:
+                    base = mod.split(".") if is_pkg else mod.split(".")[:-1]
+                    base = base[:len(base) - node.level + 1]
+                    names = [".".join(base + ([node.module] if node.module else []))]
+                else:
+                    names = [node.module or ""]
+            for name in names:
+                if name.split(".")[0] in PACKAGES and name not in MODULES \
+                        and name != "refsolver._refsolver":
+                    bad.append(f"{mod}:{node.lineno} imports {name}, which is no module")
+    return bad
+
+
+def test_every_import_names_a_module():
+    bad = _unresolved()
+    assert not bad, "\n".join(bad)
+
+
 def _graph():
     g = nx.DiGraph()
     private = []

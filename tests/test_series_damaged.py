@@ -163,3 +163,37 @@ def test_phantom_damaged_position_tag(tmp_path):
     p.write_bytes(bytes(data))
     with pytest.raises(SnapshotError, match=r"array tags.*missing x"):
         ct.open_snapshot(p, format="phantom")
+
+
+# -------------------------------------------------------------------------
+# the command line and the pipeline
+# -------------------------------------------------------------------------
+def test_info_lists_damaged_files(ours, capsys):
+    from workflows.cli import main
+    folder, paths = ours
+    flip_signature(paths[3])
+    assert main(["info", str(folder)]) != 0
+    err = capsys.readouterr().err
+    assert "run_00003.h5" in err and "--skip-damaged" in err
+    assert main(["info", str(folder), "--skip-damaged"]) == 0
+    out = capsys.readouterr().out
+    assert "skipped (damaged, left out of the series): 1" in out and "run_00003.h5" in out
+    assert "5 snapshots" in out
+
+
+def test_pipeline_records_what_it_skipped(ours, tmp_path):
+    from workflows.config import load_config
+    from workflows.pipeline import Pipeline
+    folder, paths = ours
+    flip_signature(paths[3])
+    cfg = load_config(None, ["run.skip_damaged=true"])
+    pipe = Pipeline(str(folder), tmp_path / "out", cfg, progress=False)
+    assert len(pipe.series()) == 5
+    assert pipe.series_source() == [p for k, p in enumerate(paths) if k != 3]
+    res = pipe.run(stages=["series"], export=False)
+    from workflows.result import PipelineResult
+    rec = PipelineResult.from_dir(tmp_path / "out")
+    assert [e["file"] for e in rec.skipped] == [paths[3]] == [e["file"] for e in res.skipped]
+    with pytest.raises(SnapshotError, match="run_00003.h5"):
+        Pipeline(str(folder), tmp_path / "out2", load_config(None, []),
+                 progress=False).series()

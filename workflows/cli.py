@@ -29,7 +29,7 @@ def _cmd_info(args):
     if os.path.isfile(path):
         print(describe_snapshot(open_snapshot(path, format=args.format)))
         return 0
-    series = open_series(path, format=args.format)
+    series = open_series(path, format=args.format, skip_damaged=args.skip_damaged)
 
     class Rows:
         """The series as `describe_series` reads it.  The first snapshot is
@@ -37,7 +37,7 @@ def _cmd_info(args):
         counts, which open_series has read (``series.entries``), so a file is
         opened again only when they are unknown or it has event logs (whose
         counts the row shows)."""
-        paths, times = series.paths, series.times
+        paths, times, skipped = series.paths, series.times, series.skipped
 
         def __len__(self):
             return len(series)
@@ -81,7 +81,7 @@ def _history_summary(series, sink_tracks="auto"):
         files = sorted(glob.glob(sink_tracks))
     tracks, note = None, "none"
     if files:
-        from clustertrace.errors import ClustertraceError
+        from clustertrace.core.errors import ClustertraceError
         from clustertrace.io.phantom_sinkfile import read_phantom_sinkfile
         try:
             tracks = read_phantom_sinkfile(files)
@@ -125,6 +125,8 @@ def build_parser():
     pi = sub.add_parser("info", help="describe a snapshot or a series")
     pi.add_argument("path", help="a snapshot file, a folder or a glob pattern")
     pi.add_argument("--format", default=None, help="format name (default: detect)")
+    pi.add_argument("--skip-damaged", action="store_true",
+                    help="list unreadable snapshots of the series instead of stopping")
     pi.add_argument("--history", action="store_true",
                     help="also the accretion history of a series: exact (event logs) or "
                          "reconstructed as `trace` does, with the fraction of the sinks' "

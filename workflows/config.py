@@ -130,11 +130,16 @@ class RunConfig(Section):
         "serial", "local" (dask LocalCluster) or a dask scheduler address.
     workers : int
         Local dask workers; 0 = one per core.
+    skip_damaged : bool
+        Leave snapshots that cannot be read out of the series (listed in the
+        run record ``run.json`` under ``skipped`` and in the
+        summary) instead of stopping with an error that lists them.
     """
 
     format: str = opt("")
     scheduler: str = opt("serial")
     workers: int = opt(0)
+    skip_damaged: bool = opt(False)
 
     def check(self):
         if self.workers < 0:

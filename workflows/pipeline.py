@@ -172,7 +172,8 @@ class Pipeline:
             from dask.distributed import as_completed
             sh = [client.scatter(a, broadcast=True) for a in shared]
             ids = self.sink_id_table()
-            futs = {client.submit(series_call_task, self.source, self.config.run.format,
+            futs = {client.submit(series_call_task, self.series_source(),
+                                  self.config.run.format,
                                   ids, func, *sh, pure=False, **kw): j
                     for j, (kw, _) in enumerate(calls)}
             for fut in as_completed(futs):
@@ -186,9 +187,16 @@ class Pipeline:
     def series(self):
         """The `clustertrace.SnapshotSeries` (opened once)."""
         if "series" not in self.memo:
-            self.memo["series"] = open_series(self.source,
-                                              format=self.config.run.format or None)
+            s = open_series(self.source, format=self.config.run.format or None,
+                            skip_damaged=self.config.run.skip_damaged)
+            self.memo["series"] = s
         return self.memo["series"]
+
+    def series_source(self):
+        """What workers open: the source, or the readable files of the series
+        when damaged ones were skipped (so that the workers skip them too)."""
+        s = self.series()
+        return list(s.paths) if s.skipped else self.source
 
     def bar(self, label, total):
         """A `Progress` bar (silent unless ``progress``)."""
@@ -324,7 +332,9 @@ class Pipeline:
         result = PipelineResult(self.out, self.index, list(self.cluster_folders),
                                 self.folders.get("trace"), dict(self.computed),
                                 dict(self.folders), source=_source_text(self.source),
-                                config=self.config.to_dict())
+                                config=self.config.to_dict(),
+                                skipped=[{"file": f, "reason": r}
+                                         for f, r in self.series().skipped])
         result.save()
         if export:
             from .export import export_tables

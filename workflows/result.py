@@ -31,7 +31,9 @@ class PipelineResult:
     """Where each stage's results are, and what they say.
 
     ``folders`` maps stage name -> result folder; for ``maps`` the folder
-    holds ``index.json`` (map name -> folder of that map).
+    holds ``index.json`` (map name -> folder of that map).  ``skipped``
+    lists the snapshots left out as unreadable (``run.skip_damaged``), as
+    ``{"file": path, "reason": text}``.
     """
 
     out: str
@@ -42,6 +44,7 @@ class PipelineResult:
     folders: dict = field(default_factory=dict)
     source: str = ""
     config: dict = field(default_factory=dict)
+    skipped: list = field(default_factory=list)
 
     def sink_labels(self, i) -> pd.DataFrame:
         """Per-sink cluster labels of snapshot ``i`` (a table)."""
@@ -111,7 +114,8 @@ class PipelineResult:
                "folders": {k: rel(v) for k, v in self.folders.items()},
                "cluster_folders": [rel(f) for f in self.cluster_folders],
                "trace_folder": rel(self.trace_folder),
-               "computed": self.computed, "series": self.series.to_dict("list")}
+               "computed": self.computed, "skipped": self.skipped,
+               "series": self.series.to_dict("list")}
         atomic_write_json(os.path.join(self.out, RUN_RECORD), rec)
 
     @classmethod
@@ -131,4 +135,4 @@ class PipelineResult:
         return cls(out, pd.DataFrame(rec["series"]), [ab(f) for f in rec["cluster_folders"]],
                    ab(rec["trace_folder"]), rec.get("computed", {}),
                    {k: ab(v) for k, v in rec["folders"].items()},
-                   rec.get("source", ""), rec.get("config", {}))
+                   rec.get("source", ""), rec.get("config", {}), rec.get("skipped", []))

@@ -34,6 +34,10 @@ def add_parsers(sub):
     pt.add_argument("--workers", type=int, default=None,
                     help="local dask workers (0 = one per core)")
     pt.add_argument("--quiet", action="store_true", help="no progress bars")
+    pt.add_argument("--skip-damaged", action="store_true",
+                    help="leave unreadable snapshots out of the series (listed in the "
+                         "summary and run.json) instead of stopping (= --set "
+                         "run.skip_damaged=true)")
     pt.set_defaults(func=cmd_trace)
     pf = sub.add_parser("figures", help="redraw the figures from a trace output folder")
     pf.add_argument("out", help="the --out folder of a previous `clustertrace trace`")
@@ -50,6 +54,8 @@ def _config(args):
         overrides.append(f'run.scheduler="{args.scheduler}"')
     if args.workers is not None:
         overrides.append(f"run.workers={args.workers}")
+    if getattr(args, "skip_damaged", False):
+        overrides.append("run.skip_damaged=true")
     return load_config(args.config, overrides)
 
 
@@ -80,6 +86,10 @@ def summary_lines(result, figs, seconds):
              f"sink transfers: {k.get('sink transfers between clusters', 0)}"]
     lines += [f"[trace] {name}: {text}" for name, text in k.items()
               if name.startswith("warning")]
+    if result.skipped:
+        lines.append(f"[trace] warning: {len(result.skipped)} damaged snapshot(s) left "
+                     "out of the series (run.skip_damaged):")
+        lines += [f"    {os.path.basename(e['file'])}: {e['reason']}" for e in result.skipped]
     if "most massive final cluster: sink mass [Msun]" in k:
         lines.append(f"[trace] most massive final cluster: "
                      f"{k['most massive final cluster: sink mass [Msun]']} Msun in "
