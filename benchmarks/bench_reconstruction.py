@@ -5,7 +5,7 @@ For each run (N particles, seed), the reference solver runs the cold turbulent s
 c_s = 0.1 pc/Myr, sinks with r_out = 0.03 pc, rho_crit = 30 rho0) to
 ``t_end`` t_ff with ``n_out`` snapshots, each holding the exact event log of
 its interval.  Then, at every ``every``-th snapshot, the logs and sink ids
-are hidden and `clustertrace.reconstruct.validate_reconstruction` scores
+are hidden and `clustertrace.reconstruct_validation.validate_reconstruction` scores
 the reconstruction against the logs: the fraction of accreted mass
 (creation members included) assigned to the right sink, and the sink
 creations found with the right formation time (within one kept snapshot
@@ -59,7 +59,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))  # the fixture
 
 import clustertrace as ct                                             # noqa: E402
-from clustertrace.reconstruct import validate_reconstruction          # noqa: E402
+from clustertrace.reconstruct_validation import validate_reconstruction          # noqa: E402
 from sinkseries import write_sink_series                              # noqa: E402
 
 
@@ -122,6 +122,7 @@ def _phantom_child(argv):
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     from bench_memory import _proc_status_kb, reset_peak_rss
     import clustertrace.reconstruct as rc
+    from clustertrace.assignment import slot_assignment_dense
     files, methods, before, out = json.loads(argv[0]), argv[1].split(","), argv[2], argv[3]
     mods = {"streamed": rc}
     if "before" in methods:
@@ -136,9 +137,9 @@ def _phantom_child(argv):
     rows = {}
     for m in methods:
         mod = mods.get(m, rc)
-        saved = rc._capacitated_assignment
+        saved = rc.capacitated_assignment
         if m == "dense":
-            rc._capacitated_assignment = rc._slot_assignment_dense
+            rc.capacitated_assignment = slot_assignment_dense
         try:
             gc.collect()
             reset = reset_peak_rss()
@@ -148,7 +149,7 @@ def _phantom_child(argv):
             wall, cpu = time.perf_counter() - w0, time.process_time() - c0
             peak = _proc_status_kb("VmHWM")
         finally:
-            rc._capacitated_assignment = saved
+            rc.capacitated_assignment = saved
         b = rec.budget
         dm = float(b.loc[b["dm"] > 0, "dm"].sum())
         a = rec.accretion

@@ -612,7 +612,7 @@ def potential_change_data(series, r_pot_out=2.0, epsilon=0.05):
         A `SnapshotSeries` or any time-ordered sequence of snapshots with sink
         columns ``pos``, ``mass`` and ``id``; where the files carry no sink
         ids (Phantom, sphNG) they are reconstructed as `clustertrace.trace`
-        does (`clustertrace.reconstruct.sink_identities`).
+        does (`clustertrace.sink_identity.sink_identities`).
     r_pot_out, epsilon : float or Quantity
         As in eq. 4.1 [pc].
 
@@ -634,7 +634,7 @@ def potential_change_data(series, r_pot_out=2.0, epsilon=0.05):
     snaps = list(series)
     known = [None] * len(snaps)
     if any(len(s.sinks) and "id" not in s.sinks for s in snaps):
-        from .reconstruct import sink_identities
+        from .sink_identity import sink_identities
         known = sink_identities(snaps)
     steps = []
     for snap, given in zip(snaps, known):

@@ -683,7 +683,7 @@ def trace(series, *, direction="backward", smooth_window=2, smooth_from_other=Fa
         Time-ordered snapshots with sink columns ``pos``, ``mass`` (and
         ``vel`` for the boundness cut) and ``id``.  Where the files carry no
         sink ids (Phantom, sphNG), identities are reconstructed from
-        consecutive snapshots by `clustertrace.reconstruct.sink_identities`,
+        consecutive snapshots by `clustertrace.sink_identity.sink_identities`,
         the same rule the pipeline's history stage uses, and
         ``parameters["sink_ids"]`` of the result says "reconstructed"
         ("file" otherwise).
@@ -727,7 +727,7 @@ def trace(series, *, direction="backward", smooth_window=2, smooth_from_other=Fa
     params["sink_ids"] = "file"
     if any(len(s.sinks) and "id" not in s.sinks for s in snaps):
         # Phantom, sphNG: no sink ids in the files; the pipeline's identities
-        from .reconstruct import sink_identities
+        from .sink_identity import sink_identities
         ids = sink_identities(snaps, pos_tol=id_pos_tol)
         params["sink_ids"] = "reconstructed"
     steps = [_read_step(snap, kw, i) for snap, i in zip(snaps, ids)]

@@ -10,7 +10,7 @@ accrete, several of them in groups whose accretion radii overlap, which is
 what makes the accretion history hard to reconstruct from snapshots alone.
 The run writes many snapshots (fine cadence) in our format, each with the
 exact event log of its interval: the answer against which
-`clustertrace.reconstruct.validate_reconstruction` scores the
+`clustertrace.reconstruct_validation.validate_reconstruction` scores the
 reconstruction (issue #6; tests/test_reconstruct_solver.py,
 benchmarks/bench_reconstruction.py).
 

@@ -19,7 +19,7 @@ from clustertrace.finder import find_clusters
 from clustertrace.history import AccretionHistory
 from clustertrace.io import open_series
 from clustertrace.tracing import trace
-from workflows.toyseries import write_toy_series
+from toyseries import write_toy_series
 
 
 @pytest.fixture(scope="module")

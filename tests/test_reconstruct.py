@@ -8,8 +8,10 @@ import pytest
 import clustertrace as ct
 from clustertrace import Snapshot
 from clustertrace.core.errors import SnapshotError
-from clustertrace.reconstruct import (SinkTracks, accuracy, match_sinks, reconstruct,
-                                     validate_reconstruction)
+from clustertrace.assignment import capacitated_assignment, slot_assignment_dense
+from clustertrace.reconstruct import reconstruct
+from clustertrace.reconstruct_validation import accuracy, validate_reconstruction
+from clustertrace.sink_identity import SinkTracks, match_sinks
 
 from conftest import SHARED_DATA
 
@@ -440,18 +442,17 @@ def test_capacitated_assignment_is_the_dense_slot_assignment():
     """The streamed assignment finds the optimum of the dense slot matrix
     (`linear_sum_assignment`, the method before): on random problems with
     more particles than slots, fewer, empty sinks and sinks with room to spare."""
-    from clustertrace.reconstruct import _capacitated_assignment, _slot_assignment_dense
     rng = np.random.default_rng(16)
     for trial in range(60):
         n, m = int(rng.integers(1, 120)), int(rng.integers(1, 9))
         ei, ej, cost, cap = _random_problem(rng, n, m)
-        got = _capacitated_assignment(ei, ej, cost, cap, n)
-        ref = _slot_assignment_dense(ei, ej, cost, cap, n)
+        got = capacitated_assignment(ei, ej, cost, cap, n)
+        ref = slot_assignment_dense(ei, ej, cost, cap, n)
         assert np.array_equal(got, ref), trial
         assert np.all(np.bincount(got[got >= 0], minlength=m) <= cap)
     # nothing to assign
     z = np.zeros(0, np.int64)
-    assert np.array_equal(_capacitated_assignment(z, z, np.zeros(0), np.zeros(3, int), 4),
+    assert np.array_equal(capacitated_assignment(z, z, np.zeros(0), np.zeros(3, int), 4),
                           np.full(4, -1))
 
 
@@ -486,7 +487,7 @@ def test_streamed_reconstruction_same_as_dense_assignment(case, monkeypatch, req
         series = request.getfixturevalue("cluster")
         series = [series[i] for i in (-4, -1)]             # dumps 74 and 80
     streamed = rc.reconstruct(series)
-    monkeypatch.setattr(rc, "_capacitated_assignment", rc._slot_assignment_dense)
+    monkeypatch.setattr(rc, "capacitated_assignment", slot_assignment_dense)
     dense = rc.reconstruct(series)
     _same_reconstruction(streamed, dense)
     acc = streamed.accretion

@@ -30,7 +30,7 @@ import numpy as np
 import pytest
 
 import clustertrace as ct
-from clustertrace.reconstruct import validate_reconstruction
+from clustertrace.reconstruct_validation import validate_reconstruction
 
 CADENCES = (1, 2, 4, 8)
 

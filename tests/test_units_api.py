@@ -33,11 +33,10 @@ from clustertrace.core import units as cu
 from clustertrace.core.snapshot import Snapshot
 from clustertrace.history import AccretionHistory
 from clustertrace.io import open_series
-from workflows.toyseries import write_toy_series
+from toyseries import write_toy_series
 
 #: Modules without ``__all__`` whose public names are listed here instead.
-NO_ALL = {"reconstruct": "edited in parallel (memory work on reconstruct.py, #20); "
-                         "its public names are listed in UNIT_FREE"}
+NO_ALL = {}
 
 
 def _analysis_modules():
@@ -111,15 +110,24 @@ UNIT_FREE = {
     "timescales.timescale_table": _TABLES + "; mu in m_H",
     "tracing.trace_labels": _TABLES + " (per-snapshot label tables); counts and fractions",
     "tracing.TraceResult": _RESULT,
-    # reconstruct.py has no __all__ and is edited in parallel (#20): its
-    # functions take snapshots (code units by the readers); their tolerances
-    # are dimensionless (pos_tol, max_tol in units of max(r_acc, |v| dt),
-    # tol in units of r_acc, mass_tol a fraction).
-    **{f"reconstruct.{n}": "edited in parallel (reconstruct.py, #20); takes snapshots, "
-                           "tolerances are dimensionless"
-       for n in ("Reconstruction", "SinkTracks", "match_sinks", "find_mergers",
-                 "assign_accretion", "reconstruct", "sink_identities", "accuracy",
-                 "validate_reconstruction")},
+    # the reconstruction and sink identity take snapshots (code units by the
+    # readers); their tolerances are dimensionless (pos_tol, max_tol in units
+    # of max(r_acc, |v| dt), tol in units of r_acc, mass_tol a fraction)
+    "reconstruct.Reconstruction": _RESULT,
+    **{f"reconstruct.{n}": "takes snapshots; tolerances are dimensionless"
+       for n in ("assign_accretion", "reconstruct")},
+    **{f"sink_identity.{n}": "takes snapshots or sink sets; tolerances are dimensionless"
+       for n in ("match_sinks", "find_mergers", "sink_identities", "merged_mask",
+                 "sink_velocities", "accretion_radii")},
+    "sink_identity.SinkTracks": "a sink track table (code units, as the readers give it)",
+    "sink_identity.chain_ids": "a match array and integer ids only",
+    "assignment.capacitated_assignment": "indices, dimensionless costs and integer "
+                                         "capacities only",
+    "assignment.slot_assignment_dense": "indices, dimensionless costs and integer "
+                                        "capacities only",
+    "reconstruct_validation.accuracy": "a Reconstruction and a truth table",
+    "reconstruct_validation.validate_reconstruction": "a series with event logs; "
+                                                      "counts and flags",
     "clustertrace.ClustertraceError": "exception (message arguments)",
     "clustertrace.FormatError": "exception (message arguments)",
     "clustertrace.SnapshotError": "exception (message arguments)",
