@@ -45,6 +45,7 @@ from scipy.spatial.distance import cdist
 
 from .core import columns as cc
 from .core import units as cu
+from .sink_identity import merged_mask
 
 __all__ = ["local_potential", "local_potential_sorted", "spatial_order", "local_potential_naive", "enclosed_potential",
            "potential_change_data", "potential_change_scatter", "ENCLOSED_FORMS",
@@ -593,7 +594,7 @@ def _sink_arrays(snap, ids=None):
     if len(s) == 0:
         return np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0)
     ids = np.asarray(s["id"] if ids is None else ids, np.int64)
-    live = ~np.asarray(s["merged"], bool) if "merged" in s else np.ones(len(ids), bool)
+    live = ~merged_mask(s)
     return (ids[live], np.asarray(s["pos"], float)[live],
             np.asarray(s["mass"], float)[live])
 

@@ -53,6 +53,7 @@ from .core import units as cu
 from .finder import find_clusters
 from .core.atomic import atomic_path
 from .core.snapshot import Snapshot
+from .sink_identity import merged_mask
 
 __all__ = ["trace", "trace_labels", "TraceResult", "EVENT_KINDS", "THESIS_EVENT_KINDS",
            "DEFAULT_GAP"]
@@ -216,7 +217,7 @@ def _read_step(snap, find_kwargs, ids=None):
                      np.zeros(0, np.int64))
     if ids is None:
         ids = np.asarray(s["id"], np.int64)
-    live = ~np.asarray(s["merged"], bool) if "merged" in s else np.ones(len(ids), bool)
+    live = ~merged_mask(s)
     ids = np.asarray(ids, np.int64)[live]
     order = np.argsort(ids, kind="stable")
     pos = np.asarray(s["pos"], float)[live][order]
