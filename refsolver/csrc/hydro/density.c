@@ -1,10 +1,32 @@
 /* Grad-h SPH density (rs_sph.h): per-leaf neighbour gather from the tree,
  * per-particle safeguarded Newton-Raphson on h (thesis 2.3, 2.4.1). */
+/* Without -ftrapping-math, as tree/walk.c and forces.c: under it (GCC's
+ * default) GCC 12 does not vectorise a select on a floating-point comparison
+ * (here the r < 2h cut and the branches of the kernel) for AVX2, only with
+ * AVX-512 masks, so the kernel sums (sums, zeta_of) ran scalar on CPUs
+ * without AVX-512 (measured in docs/benchmarks.md).  Nothing here reads or
+ * traps floating-point exception flags (the library never calls
+ * fetestexcept/feenableexcept; bad inputs are caught by isfinite checks);
+ * the results change only in the last bits (summation order of the vector
+ * lanes). */
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC optimize("no-trapping-math")
+#endif
 #include <string.h>
 /* public headers have no include guards: each is included once, rs_core.h
  * and rs_tree.h through tree_internal.h */
 #include "../tree/tree_internal.h"
 #include "rs_sph.h"
+
+/* The kernel sums compiled for AVX2/FMA and baseline, chosen at load time (as
+ * in forces.c); the baseline (SSE2) has no masked loads, so the loops with a
+ * cut vectorise only in the AVX2 clone. */
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && __GNUC__ >= 12 \
+    && !defined(RS_NO_CLONES)
+#define RS_CLONES __attribute__((target_clones("arch=x86-64-v3", "default")))
+#else
+#define RS_CLONES
+#endif
 
 /* Candidate neighbours of one group: positions and masses (SoA). */
 typedef struct { double *x, *y, *z, *m; long n, cap; rs_idlist ids; } cands;
@@ -33,19 +55,24 @@ static int cands_fill(const rs_tree *t, const double *lo, const double *hi, doub
 
 /* Kernel sums at smoothing length h: rho = sum m W (eq. 2.17), dsum =
  * sum m dW/dh with dW/dh = -(3 f + q f') / (pi h^4), nn = #(r < 2h). */
+RS_CLONES
 static void sums(const cands *c, const double *xi, double h, double *rho, double *dsum, long *nn)
 {
     const double hinv = 1.0 / h, h2 = 4.0 * h * h;
+    /* arrays and target in locals: loaded from c / xi inside the loop they
+     * are not recognised as invariant and the loop does not vectorise */
+    const double *X = c->x, *Y = c->y, *Z = c->z, *M = c->m;
+    const double x0 = xi[0], y0 = xi[1], z0 = xi[2];
     double r_ = 0.0, d_ = 0.0;
     long k_ = 0;
     for (long k = 0; k < c->n; k++) {
-        double dx = xi[0] - c->x[k], dy = xi[1] - c->y[k], dz = xi[2] - c->z[k];
+        double dx = x0 - X[k], dy = y0 - Y[k], dz = z0 - Z[k];
         double r2 = dx * dx + dy * dy + dz * dz;
         if (r2 >= h2) continue;
         double q = sqrt(r2) * hinv;
         double f = rs_cubic_f(q), df = rs_cubic_df(q);
-        r_ += c->m[k] * f;
-        d_ -= c->m[k] * (3.0 * f + q * df);
+        r_ += M[k] * f;
+        d_ -= M[k] * (3.0 * f + q * df);
         k_++;
     }
     double n3 = hinv * hinv * hinv / RS_PI;
@@ -99,16 +126,20 @@ static inline double dphidh_q(double q)
 
 /* zeta_i = -h_i / (3 rho_i) h_i^-2 sum_{j != i, r < 2 h_i} m_j h^2 dphi/dh(q)
  * over the candidates c (they cover 2 h_i around particle s). */
+RS_CLONES
 static double zeta_of(const cands *c, long s, const double *xi, double hi, double rhoi)
 {
     const double hinv = 1.0 / hi, h2 = 4.0 * hi * hi;
+    const double *X = c->x, *Y = c->y, *Z = c->z, *M = c->m;   /* as in sums */
+    const long *J = c->ids.j;
+    const double x0 = xi[0], y0 = xi[1], z0 = xi[2];
     double sum = 0.0;
     for (long k = 0; k < c->n; k++) {
-        if (c->ids.j[k] == s) continue;              /* no self term */
-        double dx = xi[0] - c->x[k], dy = xi[1] - c->y[k], dz = xi[2] - c->z[k];
+        if (J[k] == s) continue;                     /* no self term */
+        double dx = x0 - X[k], dy = y0 - Y[k], dz = z0 - Z[k];
         double r2 = dx * dx + dy * dy + dz * dz;
         if (r2 >= h2) continue;
-        sum += c->m[k] * dphidh_q(sqrt(r2) * hinv);
+        sum += M[k] * dphidh_q(sqrt(r2) * hinv);
     }
     return -hi / (3.0 * rhoi) * sum * hinv * hinv;
 }
