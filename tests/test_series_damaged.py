@@ -197,3 +197,20 @@ def test_pipeline_records_what_it_skipped(ours, tmp_path):
     with pytest.raises(SnapshotError, match="run_00003.h5"):
         Pipeline(str(folder), tmp_path / "out2", load_config(None, []),
                  progress=False).series()
+
+
+@pytest.mark.skipif(not os.path.exists(GIZMO), reason="../shared/data/gizmo absent")
+def test_detection_says_why_each_reader_refused(tmp_path):
+    """A damaged HDF5 file that no sniffer accepts: the error gives each HDF5
+    reader's own reason instead of only "none recognised it"."""
+    import h5py
+    p = tmp_path / "snapshot_200_stars.hdf5"
+    shutil.copy(GIZMO, p)
+    with h5py.File(p, "r+") as f:
+        del f["Header"]
+    with pytest.raises(SnapshotError) as err:
+        ct.open_snapshot(p)
+    msg = str(err.value)
+    assert "none recognised it" in msg and "an HDF5 file" in msg
+    assert "gadget-hdf5: " in msg and "Header" in msg
+    assert "phantom:" not in msg                  # binary readers are not asked

@@ -423,4 +423,4 @@ def _check_protosinks(path, sid, off, mids, proto):
 
 register(Format(FORMAT_NAME, sniff, lambda path, **kw: read_snapshot(path),
                 "clustertrace HDF5 snapshot (docs/format.md)", index=index,
-                exclusive=True))
+                exclusive=True, container="hdf5"))

@@ -507,4 +507,4 @@ class _Loader:
 
 register(Format(FORMAT_NAME, sniff, read_gadget,
                 "GADGET-2/3/4, GIZMO (STARFORGE) and AREPO HDF5 snapshot", index=index,
-                exclusive=True))
+                exclusive=True, container="hdf5"))

@@ -357,4 +357,4 @@ class _Loader:
 
 register(Format(FORMAT_NAME, sniff, read_phantom,
                 "Phantom native binary dump (tagged Fortran, full or small)",
-                exclusive=True))
+                exclusive=True, container="binary"))

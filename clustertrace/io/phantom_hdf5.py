@@ -278,4 +278,4 @@ class _Loader:
 
 register(Format(FORMAT_NAME, sniff, read_phantom_hdf5,
                 "Phantom HDF5 snapshot (/header, /particles, /sinks)",
-                exclusive=True))
+                exclusive=True, container="hdf5"))

@@ -42,7 +42,9 @@ class Format:
     """A snapshot format: ``name``, ``sniff(path)`` and ``open(path, **kw)``.
 
     ``index(path, **kw)`` (optional) returns a `~clustertrace.core.snapshot.SeriesEntry`
-    or None and must never raise; ``exclusive``: see the module docstring.
+    or None and must never raise; ``exclusive``: see the module docstring;
+    ``container``: "hdf5" or "binary" (Fortran records), the kind of file
+    the format is (used to explain a file that no sniffer accepts).
     """
 
     name: str
@@ -51,6 +53,9 @@ class Format:
     description: str = ""
     index: Callable[..., object] | None = None
     exclusive: bool = False
+    #: "hdf5" or "binary": which files the reader could be meant for, so that
+    #: a file no sniffer accepts is explained by the readers of its kind
+    container: str = ""
 
 
 _FORMATS: dict[str, Format] = {}
@@ -138,12 +143,42 @@ def open_snapshot(path, format=None, **kwargs):
     if os.path.isdir(path):
         raise SnapshotError(path, "file", "a snapshot file, found a directory "
                             "(use open_series for a folder)")
+    if not os.access(path, os.R_OK):
+        raise SnapshotError(path, "file", "read permission; permission denied")
     if format is None:
         format = detect_format(path)
         if format is None:
             raise FormatError(path, "format", "a snapshot of a known format ("
-                              + ", ".join(_FORMATS) + "); none recognised it")
+                              + ", ".join(_FORMATS) + "); none recognised it"
+                              + _refusals(path, kwargs))
     if format not in _FORMATS:
         raise FormatError(path, "format", f"one of {', '.join(_FORMATS)}; "
                           f"got format={format!r}")
-    return _FORMATS[format].open(path, **kwargs)
+    try:
+        return _FORMATS[format].open(path, **kwargs)
+    except PermissionError as exc:
+        raise SnapshotError(path, "file", f"read permission; {exc}") from exc
+
+
+def _refusals(path, kwargs):
+    """Why the readers of the file's kind (HDF5 or binary) refuse it: the
+    reader's own first words, for an error that says more than "none
+    recognised it" (issue 17: a damaged HDF5 file and its real reason)."""
+    from .hdf5_header import starts_like_hdf5
+    kind = "hdf5" if starts_like_hdf5(path) else "binary"
+    reasons = []
+    for fmt in _FORMATS.values():
+        if fmt.container != kind:
+            continue
+        try:
+            fmt.open(path, **kwargs)
+        except SnapshotError as exc:
+            reasons.append(f"{fmt.name}: {exc.field}: expected {exc.expected}")
+        except Exception as exc:   # an explanation only: never raise from here
+            reasons.append(f"{fmt.name}: {type(exc).__name__}: {exc}")
+        else:
+            reasons.append(f"{fmt.name}: opens, though its sniffer refused it")
+    if not reasons:
+        return ""
+    what = "an HDF5 file" if kind == "hdf5" else "not an HDF5 file"
+    return f" ({what}; " + "; ".join(r[:200] for r in reasons) + ")"

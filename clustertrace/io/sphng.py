@@ -341,4 +341,4 @@ class _Loader:
 
 register(Format(FORMAT_NAME, sniff, read_sphng,
                 "sphNG binary dump, untagged (2007-2014) or tagged (2014-)",
-                exclusive=True))
+                exclusive=True, container="binary"))

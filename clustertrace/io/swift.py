@@ -251,4 +251,5 @@ class _Loader:
         return arr
 
 
-register(Format(FORMAT_NAME, sniff, read_swift, "SWIFT HDF5 snapshot", exclusive=True))
+register(Format(FORMAT_NAME, sniff, read_swift, "SWIFT HDF5 snapshot", exclusive=True,
+                container="hdf5"))
