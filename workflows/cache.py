@@ -16,11 +16,12 @@ import hashlib
 import json
 import os
 import shutil
-import tempfile
 
 import h5py
 import numpy as np
 import pandas as pd
+
+from clustertrace.core.atomic import atomic_path
 
 
 def fingerprint_file(path) -> dict:
@@ -55,18 +56,10 @@ def plain(obj):
 
 
 def atomic_write_json(path, obj):
-    """Write JSON to ``path`` through a temporary file and a rename."""
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=".json")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(obj, fh, indent=1, sort_keys=True, default=_json_default)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    """Write JSON to ``path`` through a temporary file and a rename
+    (`clustertrace.core.atomic.atomic_path`)."""
+    with atomic_path(path, suffix=".json") as tmp, open(tmp, "w") as fh:
+        json.dump(obj, fh, indent=1, sort_keys=True, default=_json_default)
 
 
 def save_table(df: pd.DataFrame, path):
@@ -74,11 +67,7 @@ def save_table(df: pd.DataFrame, path):
 
     ``df.attrs`` (e.g. ``{"units": {"mass": "Msun"}}``) is kept as JSON.
     """
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=".h5")
-    os.close(fd)
-    try:
+    with atomic_path(path, suffix=".h5") as tmp:
         with h5py.File(tmp, "w") as f:
             f.attrs["columns"] = json.dumps([str(c) for c in df.columns])
             f.attrs["attrs_json"] = json.dumps(df.attrs, default=_json_default)
@@ -92,11 +81,6 @@ def save_table(df: pd.DataFrame, path):
                     f[str(c)].attrs["kind"] = "bool"
                 else:
                     f.create_dataset(str(c), data=col.to_numpy())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def load_table(path) -> pd.DataFrame:

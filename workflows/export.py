@@ -33,6 +33,8 @@ import warnings
 import numpy as np
 import pandas as pd
 
+from clustertrace.core.atomic import atomic_path
+
 from .cache import atomic_write_json, load_table, plain
 
 __all__ = ["export_tables", "write_ecsv", "read_ecsv", "to_astropy", "unit_of",
@@ -111,19 +113,9 @@ def write_ecsv(df: pd.DataFrame, path):
     path : str
         The file; written under a temporary name and renamed.
     """
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=".ecsv")
-    os.close(fd)
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")   # unrecognised units are kept as text
-            to_astropy(df).write(tmp, format="ascii.ecsv", delimiter=",", overwrite=True)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_path(path, suffix=".ecsv") as tmp, warnings.catch_warnings():
+        warnings.simplefilter("ignore")   # unrecognised units are kept as text
+        to_astropy(df).write(tmp, format="ascii.ecsv", delimiter=",", overwrite=True)
 
 
 def read_ecsv(path) -> pd.DataFrame:
