@@ -17,6 +17,8 @@ freefall   pressure-less collapse of a uniform sphere (gravity only)
 rotating   uniform sphere in solid-body rotation (angular momentum test)
 spiral     the thesis's spiral-arm problem, from `refsolver.spiral`
            (imported only when asked for; also called ``spiral-arm``)
+from_snapshot  initial conditions from a snapshot file of any readable
+           format, from `refsolver.from_snapshot` (imported when asked for)
 =========  ==============================================================
 
 Particle distributions (all seeded, deterministic: ``glass`` by default,
@@ -358,6 +360,21 @@ def _build_spiral(n, seed, **options):
     return prob
 
 
+def _build_from_snapshot(n, seed, **options):
+    """Initial conditions from a snapshot file (`refsolver.from_snapshot`, imported on demand).
+
+    Options: ``snapshot`` (required: a path or an open Snapshot) and the
+    keywords of `refsolver.from_snapshot.from_snapshot` (``params``,
+    ``temperature``, ``mu``, ``format``, ``units``, ``"section.key"``
+    overrides).
+    """
+    from .from_snapshot import from_snapshot
+    kwargs = dict(options)
+    if "snapshot" not in kwargs:
+        raise ProblemError("problem 'from_snapshot': give snapshot=PATH (the file to start from)")
+    return from_snapshot(kwargs.pop("snapshot"), n=n, seed=seed, **kwargs)
+
+
 def _options_of(fn):
     return {k: p.default for k, p in inspect.signature(fn).parameters.items()
             if p.kind is inspect.Parameter.KEYWORD_ONLY}
@@ -399,6 +416,9 @@ PROBLEMS: dict[str, ProblemSpec] = {
                       _build_rotating, 2000, 100),
     "spiral": ProblemSpec("spiral", "spiral-arm gas flow of the thesis (refsolver.spiral, "
                           "imported when asked for)", _build_spiral, None, 1, None),
+    "from_snapshot": ProblemSpec("from_snapshot", "initial conditions from another code's "
+                                 "snapshot (refsolver.from_snapshot; option snapshot=PATH)",
+                                 _build_from_snapshot, None, 1, None),
 }
 #: Other names of problems (issue #5 calls the default problem "spiral-arm").
 ALIASES = {"spiral-arm": "spiral"}
