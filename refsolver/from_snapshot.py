@@ -436,8 +436,9 @@ def from_snapshot(snapshot, params: SimParams | None = None, *, n=None, seed=1,
             raise ProblemError(f"output.t_end = {t_end:g} Myr (given) is not a multiple of "
                                f"output.dt_out = {dt_out:g} Myr "
                                f"({src.table['output.dt_out']['source']}: "
-                               f"{src.table['output.dt_out']['from']}); give a multiple, or "
-                               "set output.dt_out")
+                               f"{src.table['output.dt_out']['from']}); give a multiple (e.g. "
+                               f"{max(k, 1) * dt_out!r} or {(max(k, 1) + 1) * dt_out!r}), "
+                               "or set output.dt_out")
     elif src.table["output.dt_out"]["source"] == "file":
         k = max(1, round(src.params.output.t_end / dt_out))
         src.derived("output.t_end", k * dt_out, f"{k} x output.dt_out")

@@ -1,5 +1,12 @@
 """``clustertrace simulate PROBLEM --out DIR``: run the reference solver.
 
+``clustertrace simulate --from SNAPSHOT --out DIR`` starts instead from a
+snapshot of any readable format (`refsolver.from_snapshot`, issue #21): the
+file's gas and sinks, the physics its header holds, the rest from
+``--params``/``--set`` (which win over the file); the parameters read,
+given and defaulted are printed before the run.  ``--from`` and a problem
+name exclude each other; ``--resume`` continues such a run as any other.
+
 Parameters come from the problem's defaults, then a TOML file (``--params``,
 one table per section as in `refsolver.params`), then ``--set
 section.key=value`` options (`clustertrace.core.settings`, the parser of
@@ -19,10 +26,18 @@ import sys
 
 def add_arguments(parser):
     """Add the ``simulate`` options to an argparse (sub)parser."""
-    parser.add_argument("problem", help="problem name (refsolver.problems), e.g. evrard")
+    parser.add_argument("problem", nargs="?", default=None,
+                        help="problem name (refsolver.problems), e.g. evrard; or --from")
+    parser.add_argument("--from", default=None, metavar="SNAPSHOT", dest="from_file",
+                        help="start from this snapshot (Phantom, sphNG, GADGET/GIZMO, "
+                             "SWIFT or ours) instead of a named problem")
+    parser.add_argument("--temperature", type=float, default=None, metavar="K",
+                        help="with --from: gas temperature [K] for u (adiabatic) or "
+                             "hydro.cs_iso (isothermal), mu = 2.381")
     parser.add_argument("--out", required=True, help="output folder for the snapshots")
     parser.add_argument("--n", type=int, default=None,
-                        help="number of gas particles (fresh runs; default: the problem's)")
+                        help="number of gas particles (fresh runs; default: the problem's; "
+                             "with --from a random subset, masses scaled up)")
     parser.add_argument("--t-end", type=float, default=None, dest="t_end",
                         help="end time [Myr] (sets output.t_end; a multiple of "
                              "output.dt_out)")
@@ -131,7 +146,7 @@ def _continue(args, layers, start):
     """Continue the run of snapshot ``start`` = (path, stored parameters, metadata)."""
     from refsolver import simulation as sim
     path, snap_params, meta = start
-    sim.check_problem(meta, args.problem, path)
+    sim.check_problem(meta, _problem_name(args), path)
     params = _apply(snap_params, layers)
     return sim.run(None, params, args.out, restart=path, progress=not args.quiet)
 
@@ -142,10 +157,43 @@ def _fresh(args, layers):
     from refsolver.params import SimParams
     from refsolver.problems import make_problem
     seed = _apply(SimParams(), layers).output.seed
+    if args.from_file is not None:
+        return _fresh_from_file(args, layers, seed)
     problem = make_problem(args.problem, n=args.n, seed=seed)
     params = _apply(problem.params, layers)
     return sim.run(problem, params, args.out, progress=not args.quiet,
                    resume=args.resume, overwrite=args.overwrite)
+
+
+def _problem_name(args):
+    """The problem of the run: the name given, or `refsolver.from_snapshot.PROBLEM_NAME`."""
+    if args.from_file is None:
+        return args.problem
+    from refsolver.from_snapshot import PROBLEM_NAME
+    return PROBLEM_NAME
+
+
+def _fresh_from_file(args, layers, seed):
+    """A new run from the snapshot ``--from``: the layers are the user's overrides,
+    which win over the file's values; the origin of each parameter is printed."""
+    from refsolver import simulation as sim
+    from refsolver.from_snapshot import from_snapshot, parameter_report
+    merged = {}
+    for _, ov in layers:
+        merged.update(ov)
+    problem = from_snapshot(args.from_file, n=args.n, seed=seed,
+                            temperature=args.temperature, **merged)
+    print(f"simulate: {parameter_report(problem)}")
+    return sim.run(problem, problem.params, args.out, progress=not args.quiet,
+                   resume=args.resume, overwrite=args.overwrite)
+
+
+def _check_choice(args):
+    from refsolver import simulation as sim
+    if (args.problem is None) == (args.from_file is None):
+        raise sim.RunError("give either a problem name or --from SNAPSHOT (one of them)")
+    if args.temperature is not None and args.from_file is None:
+        raise sim.RunError("--temperature applies to --from SNAPSHOT only")
 
 
 def run(args) -> int:
@@ -160,6 +208,7 @@ def run(args) -> int:
     """
     from refsolver import simulation as sim
     layers = _overrides(args)
+    _check_choice(args)
     try:
         start = _start(args, layers)
         res = _continue(args, layers, start) if start is not None else _fresh(args, layers)
