@@ -310,7 +310,8 @@ def test_rotating_problem():
 # ---------------------------------------------------------------- API
 def test_registry_lists_the_problems():
     assert set(PROBLEMS) == {"sod", "sedov", "evrard", "freefall", "rotating", "spiral",
-                             "spiral-arm"}
+                             "spiral-arm", "from_snapshot"}
+    assert PROBLEMS["from_snapshot"].options is None
     assert PROBLEMS["spiral-arm"].build is PROBLEMS["spiral"].build
     assert "gamma" in PROBLEMS["sod"].options and PROBLEMS["sod"].options["gamma"] == 5 / 3
     assert PROBLEMS["spiral"].options is None

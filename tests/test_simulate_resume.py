@@ -37,6 +37,7 @@ import numpy as np
 import pytest
 
 import refsolver
+from conftest import SHARED_DATA
 from clustertrace import open_snapshot
 from refsolver import simulation as sim
 from refsolver.problems import ALIASES, PROBLEMS, make_problem
@@ -51,7 +52,10 @@ CASES = {
     "freefall": (100, 0.05),
     "rotating": (100, 0.05),
     "spiral": (7000, 0.0025),
+    "from_snapshot": (300, 0.005),
 }
+#: The file a ``from_snapshot`` run starts from (``--from``): the Phantom cluster dump.
+FROM_FILE = os.path.join(SHARED_DATA, "phantom-cluster", "cluster_00000")
 #: Output numbers of the early and the later end time.
 K_EARLY, K_LATE = 1, 3
 #: Relative tolerance of `assert_same_state` (of each array's scale).
@@ -76,8 +80,17 @@ def case(problem):
 def fresh_args(problem, out, k):
     """Command-line arguments of a fresh small run of ``problem`` to output ``k``."""
     n, dt = case(problem)
-    return [problem, "--out", str(out), "--n", str(n), "--set", f"output.dt_out={dt}",
-            "--t-end", repr(k * dt), "--quiet"]
+    return [*problem_args(problem), "--out", str(out), "--n", str(n), "--set",
+            f"output.dt_out={dt}", "--t-end", repr(k * dt), "--quiet"]
+
+
+def problem_args(problem):
+    """How the command line names ``problem``: its name, or ``--from FILE``."""
+    if canonical(problem) != "from_snapshot":
+        return [problem]
+    if not os.path.exists(FROM_FILE):
+        pytest.skip(f"{FROM_FILE} is absent")
+    return ["--from", FROM_FILE]
 
 
 def simulate(*args):
@@ -159,7 +172,8 @@ def test_resume_continues_the_run(problem, tmp_path, reference, capsys):
     before = digests(p for _, p in early)
     capsys.readouterr()
 
-    simulate(problem, "--out", out, "--resume", "--t-end", repr(K_LATE * dt), "--quiet")
+    simulate(*problem_args(problem), "--out", out, "--resume", "--t-end", repr(K_LATE * dt),
+             "--quiet")
     assert f"{K_LATE - K_EARLY} snapshot(s) written" in capsys.readouterr().out
     prefix_after, after = series(out)
     assert prefix_after == prefix
