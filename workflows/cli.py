@@ -11,7 +11,8 @@ Sub-commands:
 ``trace SNAPSHOTS --out DIR [...]``, ``figures DIR``
     The pipeline and figures on any series; redraw figures (`workflows.trace_cmd`).
 ``simulate PROBLEM --out DIR [--set key=value ...] [--restart SNAP | --resume]``
-    Run the reference solver and write a snapshot series (`workflows.simulate_cmd`).
+    Run the reference solver and write a snapshot series (`workflows.simulate_cmd`);
+    ``simulate --from SNAPSHOT --out DIR`` starts from another code's snapshot.
 """
 from __future__ import annotations
 
