@@ -154,15 +154,7 @@ def inv_r(r, h):
     ndarray
         [pc^-1]; -phi / (G m) of a unit kernel-smoothed mass (7/(5h) at r = 0).
     """
-    r = np.asarray(r, dtype=float)
-    h = np.broadcast_to(np.asarray(h, dtype=float), r.shape)
-    out = np.empty_like(r)
-    soft = h > 0
-    with np.errstate(divide="ignore"):
-        out[~soft] = 1.0 / r[~soft]
-    if soft.any():
-        out[soft] = -refsolver.soft_phi(r[soft], h[soft])
-    return out
+    return _pair_law(r, h, lambda x: 1.0 / x, lambda x, hh: -refsolver.soft_phi(x, hh))
 
 
 @cu.code_units(r=cu.LENGTH, h=cu.LENGTH)
@@ -181,12 +173,17 @@ def force_law(r, h):
     ndarray
         [pc^-2]; M(<r)/r^2 of a unit kernel-smoothed mass (0 at r = 0).
     """
+    return _pair_law(r, h, lambda x: 1.0 / x**2, refsolver.soft_force)
+
+
+def _pair_law(r, h, point, softened):
+    """``point(r)`` where h = 0, ``softened(r, h)`` where h > 0 (elementwise)."""
     r = np.asarray(r, dtype=float)
     h = np.broadcast_to(np.asarray(h, dtype=float), r.shape)
     out = np.empty_like(r)
     soft = h > 0
     with np.errstate(divide="ignore"):
-        out[~soft] = 1.0 / r[~soft] ** 2
+        out[~soft] = point(r[~soft])
     if soft.any():
-        out[soft] = refsolver.soft_force(r[soft], h[soft])
+        out[soft] = softened(r[soft], h[soft])
     return out
