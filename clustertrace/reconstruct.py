@@ -76,6 +76,7 @@ from .sink_identity import (MERGER_COLUMNS, SinkTracks, accretion_radii, chain_i
                             find_mergers, match_sinks, merged_mask, sink_velocities)
 
 __all__ = ["Reconstruction", "assign_accretion", "reconstruct", "ASSIGNED_WARNING",
+           "assigned_warning",
            "ACCRETION_COLUMNS", "BUDGET_COLUMNS", "FORMATION_COLUMNS"]
 
 ACCRETION_COLUMNS = ["gas_id", "sink_id", "t_start", "t_end", "mass", "x", "y", "z",
@@ -86,8 +87,19 @@ FORMATION_COLUMNS = ["sink_id", "snapshot", "t_form", "t_form_known", "protosink
                      "m_first"]
 #: Below this fraction of the sinks' mass growth assigned to gas particles
 #: (`Reconstruction.assigned_fraction`) a reconstructed history is reported with
-#: a warning (the pipeline summary: ``workflows.figures_stage.ASSIGNED_WARNING``).
+#: a warning (`assigned_warning`: the pipeline summary and ``clustertrace info``).
 ASSIGNED_WARNING = 0.95
+
+
+def assigned_warning(fraction):
+    """The warning for a reconstructed history that assigns only ``fraction``
+    of the sinks' mass growth to gas particles, or None at or above
+    `ASSIGNED_WARNING` (or when no sink grew: ``fraction`` None)."""
+    if fraction is None or fraction >= ASSIGNED_WARNING:
+        return None
+    return (f"only {100 * fraction:.1f} % of the sinks' mass growth is assigned to gas "
+            f"particles (below {100 * ASSIGNED_WARNING:.0f} %): the snapshots are too far "
+            "apart for the reconstruction; reservoirs and accretion times are incomplete")
 #: (particle, sink, sample) triples handled at once by `_rule_choice` (memory bound:
 #: about 150 bytes per triple in its temporaries).
 _RULE_BLOCK = 1 << 14

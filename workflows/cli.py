@@ -62,9 +62,9 @@ def _history_summary(series, sink_tracks="auto"):
     the event logs, or reconstructed as ``clustertrace trace`` does (the
     configuration's [history] defaults, ``*.sink`` files next to the dumps),
     with the fraction of the sinks' mass growth assigned to gas particles and a
-    warning below `clustertrace.reconstruct.ASSIGNED_WARNING`."""
+    warning of `clustertrace.reconstruct.assigned_warning`."""
     import glob
-    from clustertrace.reconstruct import ASSIGNED_WARNING, reconstruct
+    from clustertrace.reconstruct import assigned_warning, reconstruct
     if len(series) and series.events() is not None:
         return "accretion history: exact (event logs in every snapshot)"
     first = series[0] if len(series) else None
@@ -101,11 +101,9 @@ def _history_summary(series, sink_tracks="auto"):
              f"unassigned), {len(rec.formation)} sinks, {len(rec.mergers)} sink mergers",
              "  sinks' mass growth assigned to gas particles: "
              + ("- (no sink grew)" if frac is None else f"{100 * frac:.2f} %")]
-    if frac is not None and frac < ASSIGNED_WARNING:
-        lines.append(f"warning: only {100 * frac:.1f} % of the sinks' mass growth is "
-                     f"assigned to gas particles (below {100 * ASSIGNED_WARNING:.0f} %): the "
-                     "snapshots are too far apart for the reconstruction; reservoirs and "
-                     "accretion times are incomplete")
+    warning = assigned_warning(frac)
+    if warning:
+        lines.append(f"warning: {warning}")
     return "\n".join(lines)
 
 

@@ -24,6 +24,7 @@ import numpy as np
 import pandas as pd
 
 from clustertrace import __version__
+from clustertrace.reconstruct import ASSIGNED_WARNING, assigned_warning  # noqa: F401 (the summary's threshold)
 from figures import ch4, ch5, ch6, ch7
 from figures.gallery import write_gallery
 from figures.style import save_figure
@@ -482,11 +483,6 @@ _register_compared("7.12", "Tidal binding ratio (E_kin + E_tid) / |E_grav| (sphe
 
 
 # ---------------------------------------------------------------- key numbers
-#: Below this fraction of the sinks' mass growth assigned to gas particles, a
-#: reconstructed history is reported with a warning.
-ASSIGNED_WARNING = 0.95
-
-
 def key_numbers(result: PipelineResult) -> dict:
     """The gallery's table of key numbers (clusters, masses, mergers, age spreads)."""
     s = result.series
@@ -497,12 +493,9 @@ def key_numbers(result: PipelineResult) -> dict:
         mode = hman.get("mode", "?")
         if mode == "reconstructed" and hman.get("explained") is not None:
             mode += f" ({100 * hman['explained']:.2f} % of sink mass growth assigned)"
-            if hman["explained"] < ASSIGNED_WARNING:
-                key["warning: accretion history"] = (
-                    f"only {100 * hman['explained']:.1f} % of the sinks' mass growth is "
-                    f"assigned to gas particles (below {100 * ASSIGNED_WARNING:.0f} %): the "
-                    "snapshots are too far apart for the reconstruction; reservoirs and "
-                    "accretion times are incomplete")
+            warning = assigned_warning(hman["explained"])
+            if warning:
+                key["warning: accretion history"] = warning
         if hman.get("reason"):
             mode += f": {hman['reason']}"
         key["accretion history"] = mode

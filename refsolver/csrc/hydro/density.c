@@ -1,32 +1,11 @@
 /* Grad-h SPH density (rs_sph.h): per-leaf neighbour gather from the tree,
  * per-particle safeguarded Newton-Raphson on h (thesis 2.3, 2.4.1). */
-/* Without -ftrapping-math, as tree/walk.c and forces.c: under it (GCC's
- * default) GCC 12 does not vectorise a select on a floating-point comparison
- * (here the r < 2h cut and the branches of the kernel) for AVX2, only with
- * AVX-512 masks, so the kernel sums (sums, zeta_of) ran scalar on CPUs
- * without AVX-512 (measured in docs/benchmarks.md).  Nothing here reads or
- * traps floating-point exception flags (the library never calls
- * fetestexcept/feenableexcept; bad inputs are caught by isfinite checks);
- * the results change only in the last bits (summation order of the vector
- * lanes). */
-#if defined(__GNUC__) && !defined(__clang__)
-#pragma GCC optimize("no-trapping-math")
-#endif
+#include "simd.h"   /* first: the no-trapping-math pragma and RS_CLONES */
 #include <string.h>
 /* public headers have no include guards: each is included once, rs_core.h
  * and rs_tree.h through tree_internal.h */
 #include "../tree/tree_internal.h"
 #include "rs_sph.h"
-
-/* The kernel sums compiled for AVX2/FMA and baseline, chosen at load time (as
- * in forces.c); the baseline (SSE2) has no masked loads, so the loops with a
- * cut vectorise only in the AVX2 clone. */
-#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && __GNUC__ >= 12 \
-    && !defined(RS_NO_CLONES)
-#define RS_CLONES __attribute__((target_clones("arch=x86-64-v3", "default")))
-#else
-#define RS_CLONES
-#endif
 
 /* Candidate neighbours of one group: positions and masses (SoA). */
 typedef struct { double *x, *y, *z, *m; long n, cap; rs_idlist ids; } cands;

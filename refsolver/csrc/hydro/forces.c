@@ -9,29 +9,10 @@
  * from the group's box, h_max being the node's largest h (which is why the
  * tree must carry the current h, rs_tree_set_h).  The pair sums are then
  * evaluated per target over the candidates.  No global state. */
-/* Without -ftrapping-math, as tree/walk.c: under it (GCC's default) GCC 12
- * does not vectorise a select on a floating-point comparison for AVX2 (the
- * x86-64-v3 clone of eval_target), only with AVX-512 masks, so the pair-term
- * loop (pass 2) ran scalar on CPUs without AVX-512 (measured in
- * docs/benchmarks.md).  Nothing here reads or traps floating-point exception
- * flags (the library never calls fetestexcept/feenableexcept; bad inputs are
- * caught by isfinite checks); the results change only in the last bits
- * (summation order of the vector lanes). */
-#if defined(__GNUC__) && !defined(__clang__)
-#pragma GCC optimize("no-trapping-math")
-#endif
+#include "simd.h"   /* first: the no-trapping-math pragma and RS_CLONES */
 #include <string.h>
 #include "../tree/tree_internal.h"
 #include "rs_sph.h"
-
-/* Hot loop compiled for AVX2/FMA and baseline, chosen at load time (as in
- * tree/walk.c; duplicated here to keep the tree sources untouched). */
-#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && __GNUC__ >= 12 \
-    && !defined(RS_NO_CLONES)
-#define RS_CLONES __attribute__((target_clones("arch=x86-64-v3", "default")))
-#else
-#define RS_CLONES
-#endif
 
 /* Targets sharing one walk: smaller groups pay more walks, larger ones more
  * candidates outside the kernels (8 / 16 / 32 measured, docs/solver.md).
