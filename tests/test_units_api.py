@@ -114,6 +114,7 @@ UNIT_FREE = {
     # readers); their tolerances are dimensionless (pos_tol, max_tol in units
     # of max(r_acc, |v| dt), tol in units of r_acc, mass_tol a fraction)
     "reconstruct.Reconstruction": _RESULT,
+    "reconstruct.assigned_warning": "a mass fraction only",
     **{f"reconstruct.{n}": "takes snapshots; tolerances are dimensionless"
        for n in ("assign_accretion", "reconstruct")},
     **{f"sink_identity.{n}": "takes snapshots or sink sets; tolerances are dimensionless"

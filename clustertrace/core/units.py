@@ -184,21 +184,21 @@ def _wrap_function(fn, wanted, qualname):
                   if p.kind in (inspect.Parameter.POSITIONAL_ONLY,
                                 inspect.Parameter.POSITIONAL_OR_KEYWORD)]
     # argument name -> (index in *args or None, unit)
-    slots = [(name, positional.index(name) if name in positional else None, unit)
-             for name, unit in wanted.items()]
+    slots = [(name, positional.index(name) if name in positional else None, unit,
+              f"{qualname}: {name}") for name, unit in wanted.items()]
 
     @functools.wraps(fn)
     def inner(*args, **kwargs):
         new_args = None
-        for name, index, unit in slots:
+        for name, index, unit, label in slots:
             if name in kwargs:
                 value = kwargs[name]
-                conv = _convert(value, unit, f"{qualname}: {name}")
+                conv = _convert(value, unit, label)
                 if conv is not value:
                     kwargs[name] = conv
             elif index is not None and index < len(args):
                 value = args[index]
-                conv = _convert(value, unit, f"{qualname}: {name}")
+                conv = _convert(value, unit, label)
                 if conv is not value:
                     if new_args is None:
                         new_args = list(args)
