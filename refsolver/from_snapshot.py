@@ -59,6 +59,8 @@ TRACKED = ("hydro.eos", "hydro.gamma", "hydro.cs_iso", "hydro.hfact", "hydro.box
 _K_GUESS = 58
 
 _PHANTOM_EOS = {1: "isothermal", 2: "adiabatic"}
+#: Second seed word of the ``perturb`` stream (apart from the subsample's).
+_PERTURB_STREAM = 0x7065
 
 
 def _get(params, key):
@@ -232,7 +234,7 @@ def _refsolver_params(snap, src):
 
 # ------------------------------------------------------------------ API
 def from_snapshot(snapshot, params: SimParams | None = None, *, n=None, seed=1,
-                  temperature=None, mu=PHANTOM_GMW, format=None, units=None,
+                  temperature=None, mu=PHANTOM_GMW, perturb=0.0, format=None, units=None,
                   **overrides) -> Problem:
     """Initial conditions and run parameters from a snapshot of any readable format.
 
@@ -256,6 +258,12 @@ def from_snapshot(snapshot, params: SimParams | None = None, *, n=None, seed=1,
         ``hydro.cs_iso`` (isothermal, unless given).
     mu : float
         Mean molecular weight [m_H] for ``temperature`` (Phantom's 2.381).
+    perturb : float
+        Displace every gas particle by ``perturb * h`` times a unit normal
+        deviate per coordinate [1, in units of the particle's h], seeded by
+        ``seed`` (a stream apart from the subsample's).  For realisations of
+        a chaotic run that differ only by a tiny perturbation; 0 (default)
+        keeps the file's positions exactly.
     format, units
         Passed to `clustertrace.io.open_snapshot` (``units=`` for files that
         declare none).
@@ -291,6 +299,9 @@ def from_snapshot(snapshot, params: SimParams | None = None, *, n=None, seed=1,
     """
     seed = check_seed(seed)
     mu = check_positive("mu", mu)
+    perturb = float(perturb)
+    if not (math.isfinite(perturb) and perturb >= 0.0):
+        raise ProblemError(f"perturb = {perturb!r}: a finite displacement >= 0 in units of h")
     if temperature is not None:
         temperature = check_positive("temperature", temperature)
     base = SimParams() if params is None else params
@@ -401,6 +412,12 @@ def from_snapshot(snapshot, params: SimParams | None = None, *, n=None, seed=1,
             pos, vel, mass, uu, h, ids = (pos[rows], vel[rows], mass[rows] * scale, uu[rows],
                                          h[rows] * scale ** (1.0 / 3.0), ids[rows])
 
+    if perturb > 0.0 and len(pos):
+        kick = np.random.default_rng([seed, _PERTURB_STREAM]).standard_normal(pos.shape)
+        pos = pos + perturb * h[:, None] * kick
+        notes.append(f"{where}: gas positions displaced by {perturb:g} h x N(0, 1) "
+                     f"per coordinate (seed {seed})")
+
     # sinks
     t_file = float(snap.time)
     if ns:
@@ -463,7 +480,8 @@ def from_snapshot(snapshot, params: SimParams | None = None, *, n=None, seed=1,
             "defaulted": [k for k in TRACKED if table[k]["source"] == "default"],
             "shift": tuple(float(x) for x in shift) if box is not None else (0.0, 0.0, 0.0),
             "ids_assigned": bool(ids_assigned), "temperature": temperature, "mu": mu,
-            "options": {"n": n, "seed": seed, "temperature": temperature, "mu": mu},
+            "options": {"n": n, "seed": seed, "temperature": temperature, "mu": mu,
+                        "perturb": perturb},
             "notes": notes}
     desc = (f"initial conditions from {where} ({code or snap.format}, t = {t_file:.6g} Myr): "
             f"{state.n_gas} gas, {state.n_sinks} sinks")

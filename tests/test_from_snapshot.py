@@ -299,6 +299,30 @@ def test_simulate_from_prints_the_origins_and_resumes(tmp_path, capsys):
     assert "either a problem name or --from" in capsys.readouterr().err
 
 
+@needs[CLUSTER]
+def test_perturb_displaces_by_the_stated_fraction_of_h(capsys, tmp_path):
+    """perturb = eps moves each coordinate by eps h N(0, 1): the rms of
+    displacement / h is eps (to the sampling error of 3 x 2000 deviates),
+    the same seed gives the same realisation, another seed another one, and
+    velocities, masses and h are untouched."""
+    base = from_snapshot(CLUSTER, n=2000, seed=3)
+    eps = 1e-6
+    a = from_snapshot(CLUSTER, n=2000, seed=3, perturb=eps)
+    b = from_snapshot(CLUSTER, n=2000, seed=3, perturb=eps)
+    c = from_snapshot(CLUSTER, n=2000, seed=4, perturb=eps)
+    d = (a.state.pos - base.state.pos) / base.state.h[:, None]
+    assert np.sqrt(np.mean(d ** 2)) == pytest.approx(eps, rel=0.05)
+    assert np.array_equal(a.state.pos, b.state.pos)
+    assert not np.array_equal(c.state.pos, from_snapshot(CLUSTER, n=2000, seed=4).state.pos)
+    assert np.array_equal(a.state.vel, base.state.vel) and np.array_equal(a.state.h, base.state.h)
+    assert a.info["options"]["perturb"] == eps and any("displaced" in x for x in a.info["notes"])
+    with pytest.raises(ProblemError, match="perturb"):
+        from_snapshot(CLUSTER, n=200, perturb=-1.0)
+    out = tmp_path / "run"
+    assert main(["simulate", "evrard", "--perturb", "1e-6", "--out", str(out)]) == 2
+    assert "--perturb applies to --from" in capsys.readouterr().err
+
+
 # ------------------------------------------------------------------- slow
 @pytest.mark.slow
 @needs[CLUSTER]

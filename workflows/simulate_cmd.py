@@ -34,6 +34,9 @@ def add_arguments(parser):
     parser.add_argument("--temperature", type=float, default=None, metavar="K",
                         help="with --from: gas temperature [K] for u (adiabatic) or "
                              "hydro.cs_iso (isothermal), mu = 2.381")
+    parser.add_argument("--perturb", type=float, default=0.0, metavar="EPS",
+                        help="with --from: displace the gas by EPS h x N(0, 1) per coordinate "
+                             "(seeded by output.seed), for realisations of a chaotic run")
     parser.add_argument("--out", required=True, help="output folder for the snapshots")
     parser.add_argument("--n", type=int, default=None,
                         help="number of gas particles (fresh runs; default: the problem's; "
@@ -182,7 +185,7 @@ def _fresh_from_file(args, layers, seed):
     for _, ov in layers:
         merged.update(ov)
     problem = from_snapshot(args.from_file, n=args.n, seed=seed,
-                            temperature=args.temperature, **merged)
+                            temperature=args.temperature, perturb=args.perturb, **merged)
     print(f"simulate: {parameter_report(problem)}")
     return sim.run(problem, problem.params, args.out, progress=not args.quiet,
                    resume=args.resume, overwrite=args.overwrite)
@@ -194,6 +197,8 @@ def _check_choice(args):
         raise sim.RunError("give either a problem name or --from SNAPSHOT (one of them)")
     if args.temperature is not None and args.from_file is None:
         raise sim.RunError("--temperature applies to --from SNAPSHOT only")
+    if args.perturb and args.from_file is None:
+        raise sim.RunError("--perturb applies to --from SNAPSHOT only")
 
 
 def run(args) -> int:
