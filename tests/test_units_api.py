@@ -108,6 +108,7 @@ UNIT_FREE = {
     "tidal.TidalForces": _RESULT,
     "tidal.TidalTable": _RESULT,
     "timescales.timescale_table": _TABLES + "; mu in m_H",
+    "sink_growth.first_sink": "a growth table (times in code units by construction)",
     "tracing.trace_labels": _TABLES + " (per-snapshot label tables); counts and fractions",
     "tracing.TraceResult": _RESULT,
     # the reconstruction and sink identity take snapshots (code units by the
@@ -320,6 +321,15 @@ def _cases(d):
             times=(0.1, 0.2), bins=np.geomspace(1.0, 1e4, 5)))],
         "timescales.sfe_per_freefall": [((d.hr, d.hr * 3, 0.5, d.r), {})],
         "timescales.default_density_bins": [((), dict(n_min=1.0, n_max=1e5))],
+        "sink_growth.growth_from_series": [((d.sink_snaps,), dict(m_total=100.0))],
+        "sink_growth.growth_from_tracks": [((pd.DataFrame({"sink_id": [1, 1, 2], "time": [
+            1.0, 2.0, 2.0], "mass": [1.0, 2.0, 0.5]}), 10.0), {})],
+        "sink_growth.growth_at": [((pd.DataFrame({"time": [1.0, 2.0], "n_sinks": [1, 2],
+                                                  "m_sinks": [1.0, 2.5],
+                                                  "f_sinks": [0.1, 0.25]}),
+                                    np.array([0.5, 1.5, 2.0])), {})],
+        "sink_growth.mass_function": [((np.geomspace(0.02, 30.0, 9),
+                                        np.geomspace(0.01, 100.0, 5)), {})],
         "tracing.trace": [((d.sink_snaps,), dict(phi_bg=-5e10, r_pot_out=1.5, epsilon=0.04)),
                           ((d.sink_snaps,), dict(method="fof", linking_length=0.3))],
     }

@@ -13,6 +13,9 @@ Sub-commands:
 ``simulate PROBLEM --out DIR [--set key=value ...] [--restart SNAP | --resume]``
     Run the reference solver and write a snapshot series (`workflows.simulate_cmd`);
     ``simulate --from SNAPSHOT --out DIR`` starts from another code's snapshot.
+``compare RUN RUN [...] --out DIR [--t-ff MYR]``
+    Runs of one problem side by side: sinks and sink mass against time, the
+    sink mass function, the traced clusters (`workflows.compare_cmd`).
 """
 from __future__ import annotations
 
@@ -148,6 +151,8 @@ def build_parser():
     pd_.set_defaults(func=_cmd_demo)
     from workflows.trace_cmd import add_parsers as add_trace_parsers
     add_trace_parsers(sub)
+    from workflows.compare_cmd import add_parser as add_compare_parser
+    add_compare_parser(sub)
     from workflows import simulate_cmd
     ps = sub.add_parser("simulate", help="run the reference solver on a problem")
     simulate_cmd.add_arguments(ps).set_defaults(func=simulate_cmd.run)
