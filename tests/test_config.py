@@ -302,7 +302,7 @@ def test_exported_tables_read_back_equal(run):
             if not unit or c not in t.colnames:
                 continue
             want = unit_of(unit)
-            if isinstance(want, u.UnrecognizedUnit):      # e.g. "log10 cm-3": kept as text
+            if isinstance(want, u.UnrecognizedUnit):      # a name astropy does not parse: kept as text
                 assert t[c].unit.to_string() == unit, (rel, c)
             else:
                 assert t[c].unit == want, (rel, c)

@@ -60,7 +60,7 @@ def unit_of(text):
     -------
     astropy.units.UnitBase or None
         None for "", an `astropy.units.UnrecognizedUnit` (kept as text in
-        the file) for what astropy does not parse (``"log10 cm-3"``).
+        the file) for what astropy does not parse (e.g. a unit name of another package).
     """
     import astropy.units as u
     if not text:

@@ -560,8 +560,8 @@ def scatter_t0(snap, history, final, members, *, mu, max_points, y_bins=160, n_b
     cities = pd.DataFrame({"y_lo": ye[iy], "y_hi": ye[iy + 1], "logn_lo": ne[ink],
                            "logn_hi": ne[ink + 1], "mass": H[iy, ink]})
     return (_units(acc, acc_units),
-            _units(cities, {"y_lo": "pc", "y_hi": "pc", "logn_lo": "log10 cm-3",
-                            "logn_hi": "log10 cm-3", "mass": "Msun"}))
+            _units(cities, {"y_lo": "pc", "y_hi": "pc", "logn_lo": "dex(cm-3)",
+                            "logn_hi": "dex(cm-3)", "mass": "Msun"}))
 
 
 def sink_radii(snap):
