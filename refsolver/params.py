@@ -148,12 +148,23 @@ class OutputParams:
         Snapshot file names: ``{prefix}_{k:05d}.h5``.
     seed : int
         Seed of the problem's random numbers.
+    restart_every : int
+        Every ``restart_every``-th snapshot (k = 0, restart_every,
+        2 restart_every, ...) carries the full integrator memory as well,
+        so that a run can be restarted exactly from it (``--restart SNAP``);
+        0 (default): no snapshot does, they hold only what the analysis
+        reads, and exact restarts come from the rolling restart file of the
+        run, ``restart/{prefix}_restart.h5`` in the output folder, which
+        always holds the state of the last complete snapshot
+        (docs/solver.md, "Snapshots and restart files").  [1, a count of
+        outputs]
     """
 
     t_end: float = 1.0
     dt_out: float = 0.1
     prefix: str = "snap"
     seed: int = 1
+    restart_every: int = 0
 
 
 @dataclass

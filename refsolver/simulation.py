@@ -3,11 +3,16 @@
 ``run(problem, params, out_dir)`` writes ``{prefix}_{k:05d}.h5`` at
 t = k * ``output.dt_out`` for k = 0 .. t_end/dt_out in clustertrace's own
 format (`clustertrace.io.ctformat`, docs/format.md), each with the event log
-of its interval, the full parameters and the integrator memory, so that a run
-restarted from any snapshot (``restart=path``, or ``resume=True`` for the last
-complete one in ``out_dir``) continues bitwise as the uninterrupted run.
-Code units: pc, Msun, Myr.  See docs/solver.md, "Time integration and the run
-driver".
+of its interval, the full parameters and the physical state: what the
+analysis reads (88 bytes per gas particle).  The integrator memory, which a
+bitwise-exact continuation needs as well (about twice as much again), goes
+into the rolling restart file ``restart/{prefix}_restart.h5`` of the output
+folder, rewritten (atomically) at every output, and into every
+``output.restart_every``-th snapshot if that is set.  A run continues
+bitwise as the uninterrupted run from the last complete snapshot
+(``resume=True``) or from any snapshot with an exact state
+(``restart=path``; `restart_state` says which those are).  Code units: pc,
+Msun, Myr.  See docs/solver.md, "Time integration and the run driver".
 """
 from __future__ import annotations
 
@@ -29,13 +34,19 @@ from .integrator import Integrator
 from .params import ParameterError, SimParams
 from .state import State
 
-__all__ = ["ResumePoint", "RunError", "RunResult", "SimProgress",
-           "check_problem", "find_resume_point", "find_runs", "find_snapshots", "load_run",
-           "load_state", "run", "run_physics", "snapshot_name", "state_snapshot"]
+__all__ = ["NoRestartState", "RestartState", "ResumePoint", "RunError", "RunResult",
+           "SimProgress", "check_problem", "find_resume_point", "find_runs",
+           "find_snapshots", "has_memory", "load_run", "load_state", "restart_paths",
+           "restart_state", "run", "run_physics", "snapshot_name", "state_snapshot"]
 
 CODE_NAME = "refsolver"
 #: Prefix of the snapshot columns holding the integrator memory.
 MEMORY_COLUMN_PREFIX = "rs_"
+#: Subfolder of a run's output folder that holds its rolling restart files
+#: (a subfolder, so that `clustertrace.open_series` of the output folder,
+#: which reads the files of the folder itself, never takes them for
+#: snapshots of the series).
+RESTART_DIR = "restart"
 #: Relative tolerance for "t_end is a multiple of dt_out" and "t is an output time".
 GRID_TOL = 1e-9
 
@@ -59,13 +70,27 @@ class RunError(ClustertraceError, RuntimeError):
         self.cli_message = message if cli_message is None else cli_message
 
 
+class NoRestartState(RunError):
+    """A complete snapshot has no exact state to continue from.
+
+    It holds no integrator memory (an ordinary, lean snapshot) and no
+    restart file in its folder matches it (`restart_state` lists why each
+    one does not).  The message names the snapshots that do hold the full
+    state, if any.
+    """
+
+
 #: How a message names an option: to a Python caller of `run`, and on the
 #: command line (``clustertrace simulate``).
 OPTION_NAMES = {
     "python": {"resume": "resume=True", "overwrite": "overwrite=True",
-               "restart": "restart=PATH", "prefix": "params.output.prefix"},
+               "restart": "restart=PATH", "prefix": "params.output.prefix",
+               "restart_every": "params.output.restart_every",
+               "from_": "make_problem('from_snapshot', snapshot=PATH)"},
     "cli": {"resume": "--resume", "overwrite": "--overwrite",
-            "restart": "--restart SNAP", "prefix": "--set output.prefix=NAME"},
+            "restart": "--restart SNAP", "prefix": "--set output.prefix=NAME",
+            "restart_every": "--set output.restart_every=K",
+            "from_": "clustertrace simulate --from SNAP"},
 }
 
 
@@ -188,6 +213,32 @@ def find_runs(out_dir) -> dict[str, list[tuple[int, str]]]:
     return {prefix: sorted(runs[prefix]) for prefix in sorted(runs)}
 
 
+def restart_paths(out_dir, prefix="snap") -> tuple[str, str]:
+    """The rolling restart files of the run ``prefix`` in ``out_dir``.
+
+    Parameters
+    ----------
+    out_dir : str or os.PathLike
+        The run's output folder.
+    prefix : str
+        The run's ``output.prefix``.
+
+    Returns
+    -------
+    latest, previous : str
+        ``{out_dir}/restart/{prefix}_restart.h5``, the full state (physical
+        state and integrator memory) of the last output written, and
+        ``{prefix}_restart_prev.h5``, that of the output before (kept while
+        the next output is written, so that whatever point a run is killed
+        at, one of the two holds the state of the last complete snapshot;
+        docs/solver.md, "Snapshots and restart files").  Neither name is
+        that of a snapshot (`SNAPSHOT_NAME`).
+    """
+    folder = os.path.join(os.fspath(out_dir), RESTART_DIR)
+    return (os.path.join(folder, f"{prefix}_restart.h5"),
+            os.path.join(folder, f"{prefix}_restart_prev.h5"))
+
+
 @dataclass
 class ResumePoint:
     """The snapshot a resumed run continues from (`find_resume_point`).
@@ -199,13 +250,17 @@ class ResumePoint:
     index : int
         Its output number k.
     state : State
-        Its state, with the integrator memory.
+        Its state, with the integrator memory (`restart_state`).
     params : SimParams
         The run's parameters, as stored in the snapshot.
     meta : dict
         Its metadata (``problem``, ``step``, ...).
     skipped : list of str
         Later files of the series that are not complete refsolver snapshots.
+    state_from : str or None
+        The file the integrator memory was read from: ``path`` itself (a
+        snapshot with the full state) or one of the run's restart files
+        (`restart_paths`).
     """
 
     path: str
@@ -214,6 +269,7 @@ class ResumePoint:
     params: SimParams
     meta: dict
     skipped: list = field(default_factory=list)
+    state_from: str | None = None
 
 
 def _one_prefix(out_dir, runs) -> str | None:
@@ -251,13 +307,23 @@ def find_resume_point(out_dir, prefix=None) -> ResumePoint | None:
     -------
     ResumePoint or None
         The highest-numbered file of the series that reads as a refsolver
-        snapshot, with its stored state and parameters.  Files that do not
-        (truncated, not refsolver's) are skipped; a killed write leaves only
-        a hidden temporary file, which is never considered.  None if the
-        folder holds no snapshot of the series or none of them is complete.
+        snapshot, with its parameters and its exact state (`restart_state`:
+        from the snapshot itself when it holds the integrator memory, else
+        from the run's restart file that matches it).  Files that do not
+        read (truncated, not refsolver's) are skipped; a killed write leaves
+        only a hidden temporary file, which is never considered.  None if
+        the folder holds no snapshot of the series or none of them is
+        complete.
 
     Raises
     ------
+    NoRestartState
+        The last complete snapshot has no exact state: no integrator memory
+        and no restart file that matches it (deleted, damaged, or the
+        snapshot is newer than both).  An earlier snapshot is not taken
+        instead, because continuing from it would rewrite the complete
+        snapshots after it; the message lists the snapshots with the full
+        state that ``restart=`` / ``--restart`` can continue from.
     RunError
         ``prefix`` is None and the folder holds series of several prefixes
         (the message names them), or the resume point's stored prefix or
@@ -270,12 +336,14 @@ def find_resume_point(out_dir, prefix=None) -> ResumePoint | None:
     skipped = []
     for k, path in reversed(runs.get(prefix, [])):
         try:
-            state, params, meta = load_run(path)
+            loaded = load_run(path)
         except (ClustertraceError, OSError, KeyError, ValueError):
             skipped.append(path)  # incomplete or foreign: an older complete one is used
             continue
-        _check_name(path, k, prefix, params, meta)
-        return ResumePoint(path, k, state, params, meta, skipped)
+        _check_name(path, k, prefix, loaded[1], loaded[2])
+        exact = restart_state(path, loaded=loaded)
+        return ResumePoint(path, k, exact.state, exact.params, exact.meta, skipped,
+                           exact.source)
     return None
 
 
@@ -323,9 +391,15 @@ def _py(v):
     return v
 
 
+#: The State fields an ordinary snapshot holds (with ``t`` and ``step``):
+#: a restart file matches a snapshot when these are equal bit for bit.
+PHYSICAL_FIELDS = ("id", "pos", "vel", "mass", "h", "u", "rho", "sink_id", "sink_pos",
+                   "sink_vel", "sink_mass", "sink_spin", "sink_t_form")
+
+
 def state_snapshot(state: State, params: SimParams, *, index, problem=None,
-                   energies=None) -> Snapshot:
-    """A `Snapshot` of ``state`` with the parameters and integrator memory.
+                   energies=None, memory=True) -> Snapshot:
+    """A `Snapshot` of ``state`` with the parameters (and integrator memory).
 
     Parameters
     ----------
@@ -339,13 +413,19 @@ def state_snapshot(state: State, params: SimParams, *, index, problem=None,
         Problem name for the metadata.
     energies : dict, optional
         ``Physics.energies`` at this time [Msun pc^2/Myr^2].
+    memory : bool
+        Include the integrator memory (a restart file, or a snapshot of
+        ``output.restart_every``); False: an ordinary snapshot, the physical
+        state only.
 
     Returns
     -------
     Snapshot
-        Gas columns id, pos, vel, mass, h, u, rho; sink columns id, pos, vel,
-        mass, t_form, r_acc, r_in, spin; plus one ``rs_<key>`` column per
-        integrator memory array (docs/solver.md).
+        Gas columns id, pos, vel, mass, h, u, rho (88 bytes per particle);
+        sink columns id, pos, vel, mass, t_form, r_acc, r_in, spin.  With
+        ``memory``, plus one ``rs_<key>`` column per integrator memory array
+        (docs/solver.md) and the memory's scalars in ``meta["integrator"]``
+        (`has_memory`).
     """
     gas = {"id": state.id, "pos": state.pos, "vel": state.vel, "mass": state.mass,
            "h": state.h, "u": state.u, "rho": state.rho}
@@ -354,36 +434,50 @@ def state_snapshot(state: State, params: SimParams, *, index, problem=None,
              "mass": state.sink_mass, "t_form": state.sink_t_form,
              "r_acc": np.full(m, params.sinks.r_out), "r_in": np.full(m, params.sinks.r_in),
              "spin": state.sink_spin}
-    scalars, columns = {}, {}
-    for key, val in state.integrator.items():
-        if key.startswith("_"):
-            continue  # transient
-        if key.startswith(("g_", "s_")):
-            arr = np.asarray(val)
-            group = gas if key.startswith("g_") else sinks
-            group[MEMORY_COLUMN_PREFIX + key] = arr
-            columns[key] = {"group": "gas" if key.startswith("g_") else "sinks",
-                            "dtype": arr.dtype.str}
-        else:
-            scalars[key] = _py(val)
     meta = {"code": CODE_NAME, "problem": problem, "output_index": int(index),
-            "step": int(state.step), "params": params.to_dict(),
-            "integrator": scalars, "integrator_columns": columns,
-            "energies": {k: _py(v) for k, v in (energies or {}).items()}}
+            "step": int(state.step), "params": params.to_dict()}
+    if memory:
+        scalars, columns = {}, {}
+        for key, val in state.integrator.items():
+            if key.startswith("_"):
+                continue  # transient
+            if key.startswith(("g_", "s_")):
+                arr = np.asarray(val)
+                group = gas if key.startswith("g_") else sinks
+                group[MEMORY_COLUMN_PREFIX + key] = arr
+                columns[key] = {"group": "gas" if key.startswith("g_") else "sinks",
+                                "dtype": arr.dtype.str}
+            else:
+                scalars[key] = _py(val)
+        meta.update(integrator=scalars, integrator_columns=columns)
+    meta["energies"] = {k: _py(v) for k, v in (energies or {}).items()}
     return Snapshot(state.t, gas, sinks, meta=meta)
 
 
+def has_memory(meta) -> bool:
+    """True if a snapshot with metadata ``meta`` holds the integrator memory.
+
+    Restart files, snapshots of ``output.restart_every`` and every snapshot
+    written before restart files existed (issue 19) do; ordinary snapshots
+    do not.
+    """
+    return "integrator" in meta
+
+
 def load_state(path) -> tuple[State, SimParams]:
-    """State (with integrator memory) and parameters of a refsolver snapshot.
+    """State and parameters of a refsolver snapshot (`load_run`).
 
     Parameters
     ----------
     path : str or os.PathLike
-        A snapshot written by `run`.
+        A snapshot written by `run`, or a restart file.
 
     Returns
     -------
     state : State
+        The physical state; ``state.integrator`` holds the memory stored in
+        the file, which is none (``{}``) for an ordinary snapshot: its exact
+        state, where there is one, is `restart_state`'s.
     params : SimParams
 
     Raises
@@ -420,13 +514,185 @@ def load_run(path) -> tuple[State, SimParams, dict]:
     return state, params, meta
 
 
-def _write(out_dir, state, params, k, events, *, problem, physics, energies):
-    en = None
-    if energies and hasattr(physics, "energies"):
-        en = physics.energies(state.copy())  # a copy: the run must not see side effects
-    snap = state_snapshot(state, params, index=k, problem=problem, energies=en)
-    return write_snapshot(os.path.join(out_dir, snapshot_name(params.output.prefix, k)),
-                          snap, events=events)
+@dataclass
+class RestartState:
+    """The exact state of a snapshot (`restart_state`).
+
+    Attributes
+    ----------
+    path : str
+        The snapshot.
+    state : State
+        Its state with the integrator memory.
+    params : SimParams
+        The parameters stored in the snapshot.
+    meta : dict
+        The snapshot's metadata.
+    source : str
+        The file the memory was read from: ``path`` itself, or the restart
+        file that matches it.
+    """
+
+    path: str
+    state: State
+    params: SimParams
+    meta: dict
+    source: str
+
+
+def _same_bits(a, b) -> bool:
+    a, b = np.asarray(a), np.asarray(b)
+    return a.shape == b.shape and a.dtype == b.dtype and a.tobytes() == b.tobytes()
+
+
+def _mismatch(state, meta, other, other_meta) -> str | None:
+    """Why ``other`` (a restart file's state) is not the exact state of the
+    snapshot ``state``; None if it is."""
+    if not has_memory(other_meta):
+        return "it holds no integrator memory"
+    if (other_meta.get("output_index") != meta.get("output_index") or other.t != state.t
+            or other.step != state.step):
+        return (f"it holds output {other_meta.get('output_index')} (t = {other.t!r} Myr, "
+                f"step {other.step}), the snapshot output {meta.get('output_index')} "
+                f"(t = {state.t!r} Myr, step {state.step})")
+    if other_meta.get("params") != meta.get("params"):
+        return "it was written with other parameters"
+    for name in PHYSICAL_FIELDS:
+        if not _same_bits(getattr(other, name), getattr(state, name)):
+            return f"its {name} differs from the snapshot's"
+    return None
+
+
+def _full_state_snapshots(folder, prefix) -> list[str]:
+    """The snapshots of the run ``prefix`` in ``folder`` that hold the full state."""
+    found = []
+    for _, path in find_snapshots(folder, prefix):
+        try:
+            meta = read_snapshot(path).meta
+        except (ClustertraceError, OSError):
+            continue
+        if meta.get("code") == CODE_NAME and has_memory(meta):
+            found.append(os.path.basename(path))
+    return found
+
+
+def restart_state(path, *, loaded=None) -> RestartState:
+    """The exact state of snapshot ``path``, to continue its run bitwise.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        A snapshot written by `run` (or a restart file).
+    loaded : tuple, optional
+        ``load_run(path)``, when the caller has it already.
+
+    Returns
+    -------
+    RestartState
+        From the file itself when it holds the integrator memory (a restart
+        file, a snapshot of ``output.restart_every``, a snapshot written
+        before restart files existed); otherwise from the run's restart file
+        in the snapshot's folder (`restart_paths`, by the snapshot's stored
+        prefix) whose output index, time, step, parameters and physical
+        state (`PHYSICAL_FIELDS`, bit for bit) are the snapshot's.
+
+    Raises
+    ------
+    NoRestartState
+        Neither: the message says why each restart file does not serve
+        (missing, unreadable, another output), lists the run's snapshots
+        with the full state, and names ``--from`` for a new run (not the
+        same bits) from the snapshot's particles.
+    SnapshotError
+        ``path`` is not a readable refsolver snapshot.
+    """
+    path = os.fspath(path)
+    state, params, meta = loaded if loaded is not None else load_run(path)
+    if has_memory(meta):
+        return RestartState(path, state, params, meta, path)
+    folder = os.path.dirname(path)
+    prefix = params.output.prefix
+    reasons = []
+    for cand in restart_paths(folder, prefix):
+        if not os.path.exists(cand):
+            reasons.append(f"{cand}: missing")
+            continue
+        try:
+            other, _, other_meta = load_run(cand)
+        except (ClustertraceError, OSError, KeyError, ValueError) as exc:
+            reasons.append(f"{cand}: unreadable ({exc})")
+            continue
+        why = _mismatch(state, meta, other, other_meta)
+        if why is None:
+            return RestartState(path, other, params, meta, cand)
+        reasons.append(f"{cand}: {why}")
+    full = _full_state_snapshots(folder or ".", prefix)
+    where = ("the snapshots of this run with the full state are {full} (continue from "
+             "one with {restart}; the outputs after it are rewritten)" if full else
+             "none of this run's snapshots holds the full state ({restart_every} "
+             "writes some)")
+    err = _run_error("{path} holds no integrator memory (an ordinary snapshot) and no "
+                     "restart file matches it: {reasons}. An exact continuation needs the "
+                     "state of that output; " + where + ". A new run from its particles "
+                     "(not bitwise the uninterrupted run: the timestep bins and "
+                     "start-of-step derivatives are recomputed): {from_}",
+                     path=path, reasons="; ".join(reasons), full=", ".join(full))
+    raise NoRestartState(str(err), err.cli_message)
+
+
+class _Outputs:
+    """Writes the outputs of a run: at each, the restart file, then the snapshot.
+
+    That order, and keeping the restart file of the output before as
+    ``{prefix}_restart_prev.h5`` while the new one is written, make one of
+    the two restart files hold the state of the last complete snapshot
+    whenever the process is killed (docs/solver.md, "Snapshots and restart
+    files").  ``state_from`` is the file the run's starting memory came
+    from: if it is the run's own latest restart file, that file is kept as
+    the previous one at the first output.
+    """
+
+    def __init__(self, out_dir, params, *, problem, physics, energies, state_from=None):
+        self.out_dir, self.params = out_dir, params
+        self.problem, self.physics, self.energies = problem, physics, energies
+        self.latest, self.previous = restart_paths(out_dir, params.output.prefix)
+        # True while the latest restart file holds the last snapshot's state
+        self.latest_is_last = state_from is not None and _same_file(state_from,
+                                                                    self.latest)
+
+    def write(self, state, k, events, *, first=False) -> str:
+        """Write output ``k`` of ``state`` with event log ``events``; its path.
+
+        ``first``: the first output of a fresh run, whose snapshot holds the
+        full state itself and is written before the restart file (so that a
+        run killed in between still resumes from it).
+        """
+        en = None
+        if self.energies and hasattr(self.physics, "energies"):
+            en = self.physics.energies(state.copy())  # a copy: no side effects on the run
+        every = self.params.output.restart_every
+        kw = dict(index=k, problem=self.problem, energies=en)
+        path = os.path.join(self.out_dir, snapshot_name(self.params.output.prefix, k))
+        full = first or (every > 0 and k % every == 0)
+        if first:
+            write_snapshot(path, state_snapshot(state, self.params, memory=True, **kw),
+                           events=events)
+        if self.latest_is_last and os.path.exists(self.latest):
+            os.replace(self.latest, self.previous)
+        self.latest_is_last = False
+        write_snapshot(self.latest, state_snapshot(state, self.params, memory=True, **kw))
+        if not first:
+            write_snapshot(path, state_snapshot(state, self.params, memory=full, **kw),
+                           events=events)
+        self.latest_is_last = True
+        return path
+
+
+def _same_file(a, b) -> bool:
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return os.path.abspath(a) == os.path.abspath(b)
 
 
 # ----------------------------------------------------------------------- run
@@ -444,6 +710,9 @@ class RunResult:
         Snapshots written by this call, in order.
     restarted_from : str or None
         The snapshot the run continued from.
+    state_from : str or None
+        The file its integrator memory came from: ``restarted_from`` itself
+        or a restart file (`restart_state`).
     wall_time : float
         Wall-clock time of the call [s].
     """
@@ -452,6 +721,7 @@ class RunResult:
     params: SimParams
     paths: list = field(default_factory=list)
     restarted_from: str | None = None
+    state_from: str | None = None
     wall_time: float = 0.0
 
 
@@ -459,6 +729,9 @@ def _output_grid(params, t0):
     o = params.output
     if not o.dt_out > 0:
         raise ParameterError(f"output.dt_out must be > 0 [Myr], got {o.dt_out!r}")
+    if not (isinstance(o.restart_every, int) and o.restart_every >= 0):
+        raise ParameterError("output.restart_every must be a whole number of outputs >= 0 "
+                             f"(0: no snapshot holds the full state), got {o.restart_every!r}")
     k_end = int(round(o.t_end / o.dt_out))
     if k_end < 0 or abs(k_end * o.dt_out - o.t_end) > GRID_TOL * max(o.t_end, o.dt_out):
         raise ParameterError(f"output.t_end = {o.t_end} Myr must be a non-negative multiple "
@@ -485,7 +758,7 @@ def _requested_prefix(problem_or_state, params):
 
 
 def _resolve_start(problem_or_state, params, out_dir, restart, resume):
-    """(state, params, problem name, restarted_from)."""
+    """(state, params, problem name, restarted_from, state_from)."""
     if restart is not None and resume:
         raise RunError("give either restart=PATH or resume=True, not both",
                        "give either --restart SNAP or --resume, not both")
@@ -495,16 +768,17 @@ def _resolve_start(problem_or_state, params, out_dir, restart, resume):
             if isinstance(problem_or_state, str):
                 check_problem(point.meta, problem_or_state, point.path)
             return (point.state, params or point.params, point.meta.get("problem"),
-                    point.path)
+                    point.path, point.state_from)
     elif restart is not None:
-        state, snap_params, meta = load_run(restart)
-        return state, params or snap_params, meta.get("problem"), os.fspath(restart)
+        exact = restart_state(restart)
+        return (exact.state, params or exact.params, exact.meta.get("problem"), exact.path,
+                exact.source)
     if problem_or_state is None:
         raise RunError("nothing to run: give a problem (name or Problem), a State, or "
                        "restart=PATH" + (f" (no snapshot to resume in {out_dir})"
                                          if resume else ""))
     if isinstance(problem_or_state, State):
-        return problem_or_state.copy(), params or SimParams(), None, None
+        return problem_or_state.copy(), params or SimParams(), None, None, None
     if isinstance(problem_or_state, str):
         from .problems import make_problem  # lazy: optional module
         seed = params.output.seed if params is not None else SimParams().output.seed
@@ -513,7 +787,7 @@ def _resolve_start(problem_or_state, params, out_dir, restart, resume):
         raise RunError("problem_or_state must be a problem name, a Problem (with .state, "
                        f".params, .name) or a State, got {type(problem_or_state).__name__}")
     return (problem_or_state.state.copy(), params or problem_or_state.params,
-            getattr(problem_or_state, "name", None), None)
+            getattr(problem_or_state, "name", None), None, None)
 
 
 def _make_physics(physics, params):
@@ -577,9 +851,14 @@ def run_physics(params: SimParams, hooks=(), dt_limiters=()) -> tuple[list, list
     return hooks, dt_limiters
 
 
-def _existing_output(out_dir, prefix, count, resumed) -> RunError:
-    """The error of a fresh run into a folder that holds its snapshots."""
-    values = dict(out=out_dir, n=count, prefix_=prefix)
+def _existing_output(out_dir, prefix, count, resumed, restarts=()) -> RunError:
+    """The error of a fresh run into a folder that holds its snapshots (``count``)
+    or restart files (``restarts``, paths)."""
+    values = dict(out=out_dir, n=count, prefix_=prefix, files=", ".join(restarts))
+    if not count:  # restart files only (the snapshots were removed)
+        return _run_error("{out} holds no snapshot {prefix_}_*.h5 but the restart file(s) "
+                          "{files} of a run; continue from one with {restart}, or pass "
+                          "{overwrite} to replace them with a fresh run", **values)
     if resumed:  # asked to resume, but no file of the series could be read
         return _run_error("{out} holds {n} snapshot(s) {prefix_}_*.h5 but none is a "
                           "complete refsolver snapshot to continue from; pass {overwrite} "
@@ -609,7 +888,12 @@ def run(problem_or_state=None, params: SimParams | None = None, out_dir=".", *,
     progress : bool
         Progress bar on stderr.
     restart : str, optional
-        Continue from this snapshot (its output index k; writes k+1, ...).
+        Continue from this snapshot (its output index k; writes k+1, ...),
+        from its exact state (`restart_state`): the snapshot's own
+        integrator memory (a restart file, a snapshot of
+        ``output.restart_every``, or one written before restart files
+        existed) or the restart file next to it that matches it; else
+        `NoRestartState`.
     resume : bool
         Continue from the last complete snapshot in ``out_dir``
         (`find_resume_point`) of the series named by ``params.output.prefix``,
@@ -626,8 +910,9 @@ def run(problem_or_state=None, params: SimParams | None = None, out_dir=".", *,
     recorder : EventRecorder, optional
         Where hooks log events; default a new one.
     overwrite : bool
-        Allow a fresh run to replace existing ``{prefix}_*.h5`` in ``out_dir``
-        (they are deleted first); otherwise that is an error.
+        Allow a fresh run to replace existing ``{prefix}_*.h5`` and restart
+        files in ``out_dir`` (they are deleted first); otherwise that is an
+        error.
     energies : bool
         Store ``physics.energies`` in each snapshot's metadata.
     stream : file, optional
@@ -646,18 +931,27 @@ def run(problem_or_state=None, params: SimParams | None = None, out_dir=".", *,
     -------
     RunResult
 
+    Notes
+    -----
+    At every output k the driver writes the restart file
+    ``restart/{prefix}_restart.h5`` (the full state; the one of output k-1
+    is kept as ``{prefix}_restart_prev.h5`` until then), then the snapshot,
+    both atomically (`restart_paths`).
+
     Raises
     ------
     ParameterError
         Invalid parameters (e.g. t_end not a multiple of dt_out).
+    NoRestartState
+        The snapshot to continue from has no exact state (`restart_state`).
     RunError
         Nothing to run, or existing snapshots without ``overwrite``; its
         ``cli_message`` names the command-line options instead of keywords.
     """
     wall0 = time.perf_counter()
     out_dir = os.fspath(out_dir)
-    state, params, name, restarted = _resolve_start(problem_or_state, params, out_dir,
-                                                    restart, resume)
+    state, params, name, restarted, state_from = _resolve_start(
+        problem_or_state, params, out_dir, restart, resume)
     k0, k_end = _output_grid(params, state.t)
     physics = _make_physics(physics, params)
     if sinks:
@@ -669,18 +963,20 @@ def run(problem_or_state=None, params: SimParams | None = None, out_dir=".", *,
         if hasattr(hook, "attach"):
             hook.attach(recorder)
     os.makedirs(out_dir, exist_ok=True)
-    result = RunResult(state, params, restarted_from=restarted)
-    wkw = dict(problem=name, physics=physics, energies=energies)
+    result = RunResult(state, params, restarted_from=restarted, state_from=state_from)
+    outputs = _Outputs(out_dir, params, problem=name, physics=physics, energies=energies,
+                       state_from=state_from)
     if restarted is None:
-        old = find_snapshots(out_dir, params.output.prefix)
-        if old and not overwrite:
-            raise _existing_output(out_dir, params.output.prefix, len(old), resume)
-        for _, path in old:
+        old = [path for _, path in find_snapshots(out_dir, params.output.prefix)]
+        stale = [path for path in restart_paths(out_dir, params.output.prefix)
+                 if os.path.exists(path)]
+        if (old or stale) and not overwrite:
+            raise _existing_output(out_dir, params.output.prefix, len(old), resume, stale)
+        for path in old + stale:
             os.unlink(path)
         integ.initialize(state)
         recorder.reset(-np.inf)
-        result.paths.append(_write(out_dir, state, params, k0, recorder.flush(state.t),
-                                   **wkw))
+        result.paths.append(outputs.write(state, k0, recorder.flush(state.t), first=True))
     else:
         integ.initialize(state)  # checks the memory against the parameters
         recorder.reset(state.t)
@@ -689,8 +985,7 @@ def run(problem_or_state=None, params: SimParams | None = None, out_dir=".", *,
     cb = (lambda s, info: bar.update(s.t, s.step, s.integrator["n_updates"]))
     for k in range(k0 + 1, k_end + 1):
         integ.advance(state, k * params.output.dt_out, hooks=hooks, callback=cb)
-        result.paths.append(_write(out_dir, state, params, k, recorder.flush(state.t),
-                                   **wkw))
+        result.paths.append(outputs.write(state, k, recorder.flush(state.t)))
         bar.update(state.t, state.step, state.integrator["n_updates"],
                    note=f"wrote {k}", force=True)
     bar.close(state.t, state.step, state.integrator["n_updates"])

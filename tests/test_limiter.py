@@ -15,7 +15,7 @@ import pytest
 from refsolver.integrator import Integrator
 from refsolver.timebins import synchronised
 from refsolver.params import ParameterError, SimParams
-from refsolver.simulation import load_state, run
+from refsolver.simulation import restart_state, run
 from refsolver.state import Derivs, State
 
 SPACING, HFACT = 1.0, 1.2
@@ -166,4 +166,6 @@ def test_restart_with_limiter_is_bitwise(tmp_path):
         if not key.startswith("_"):
             np.testing.assert_array_equal(np.asarray(val), np.asarray(b.integrator[key]),
                                           err_msg=key)
-    assert load_state(snap)[0].integrator["g_wake"].sum() == 0   # outputs are synchronised
+    exact = restart_state(snap)                  # from the run's previous restart file
+    assert exact.source != str(snap)
+    assert exact.state.integrator["g_wake"].sum() == 0   # outputs are synchronised

@@ -13,8 +13,8 @@ from refsolver.particle_edits import add_sinks, remove_gas
 from refsolver.timebins import synchronised
 from refsolver.params import ParameterError, SimParams
 from refsolver.events import EventRecorder
-from refsolver.simulation import (RunError, find_snapshots, load_state,
-                                  run)
+from refsolver.simulation import (MEMORY_COLUMN_PREFIX, RunError, find_snapshots,
+                                  load_state, restart_paths, run)
 from refsolver.state import State
 from simphysics import HarmonicPhysics, SelfGravityPhysics
 from workflows.cli import main
@@ -111,8 +111,9 @@ def test_series_times_names_columns(tmp_path):
     series = ct.open_series(str(tmp_path))
     np.testing.assert_array_equal(series.times, [k * 0.1 for k in range(6)])
     snap = series[3]
-    for col in ("id", "pos", "vel", "mass", "h", "u", "rho"):
-        assert col in snap.gas.columns
+    # an ordinary snapshot: the physical state, no integrator memory
+    assert sorted(snap.gas.columns) == sorted(("id", "pos", "vel", "mass", "h", "u", "rho"))
+    assert "integrator" not in snap.meta
     np.testing.assert_array_equal(snap.gas["id"], np.arange(12) + 1)
     assert SimParams.from_dict(snap.meta["params"]) == p
     assert snap.meta["output_index"] == 3 and snap.meta["code"] == "refsolver"
@@ -120,14 +121,23 @@ def test_series_times_names_columns(tmp_path):
     assert np.ptp(en) / abs(en[0]) < 1e-3
     ev = series.events()  # every file has a log; the logs tile time
     assert len(ev.accretion) == 0 and ev.t_end == pytest.approx(0.5)
-    # the state written is the state in memory
+    # the state written is the state in memory: the physical state in the
+    # snapshot, all of it (integrator memory included) in the restart file
     st, pp = load_state(res.paths[-1])
+    assert st.integrator == {} and pp == p
+    st.integrator = res.state.integrator
+    assert_same_state(st, res.state)
+    st, pp = load_state(restart_paths(tmp_path, "osc")[0])
     assert_same_state(st, res.state)
     assert pp == p
+    # the first snapshot of a run holds the full state too
+    first = ct.open_snapshot(res.paths[0])
+    assert "integrator" in first.meta and any(
+        c.startswith(MEMORY_COLUMN_PREFIX) for c in first.gas.columns)
 
 
 def test_restart_bitwise_with_bins_and_sinks(tmp_path):
-    p = sg_params()
+    p = sg_params(**{"output.restart_every": 1})   # every snapshot a restart point
     bins = []
 
     def watch(state, derivs, t):
@@ -154,10 +164,12 @@ def test_restart_bitwise_with_bins_and_sinks(tmp_path):
 
 def test_restart_bitwise_leapfrog(tmp_path):
     p = SimParams().updated({"integrator.scheme": "leapfrog", "output.dt_out": 0.25,
-                             "output.t_end": 1.0, "integrator.dt_max": 0.25})
+                             "output.t_end": 1.0, "integrator.dt_max": 0.25,
+                             "output.restart_every": 2})
     full = run(ring(), p, tmp_path / "a", physics=HarmonicPhysics(), progress=False)
     part = run(None, None, tmp_path / "b", restart=full.paths[2],
                physics=HarmonicPhysics(), progress=False)
+    assert part.state_from == full.paths[2]      # output 2: a full-state snapshot
     assert_same_state(part.state, full.state)
     assert len(np.unique(full.state.integrator["g_bin"])) > 2
 
@@ -260,7 +272,8 @@ def test_cli_simulate_run_restart_resume(tmp_path, fake_modules, capsys):
     cfg.write_text("[integrator]\ntolerance = 1e-4\n[output]\ndt_out = 0.05\n")
     assert main(["simulate", "ring", "--out", str(out), "--n", "8", "--t-end", "0.2",
                  "--params", str(cfg), "--set", "integrator.scheme=leapfrog",
-                 "--set", "output.prefix='ring'", "--quiet"]) == 0
+                 "--set", "output.prefix='ring'", "--set", "output.restart_every=2",
+                 "--quiet"]) == 0
     assert "5 snapshot(s)" in capsys.readouterr().out
     series = ct.open_series(str(out))
     assert len(series) == 5 and len(series[0].gas) == 8

@@ -45,7 +45,7 @@ def clump_params(**kw):
 @pytest.fixture(scope="module")
 def full_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("sinkrun")
-    p = clump_params()
+    p = clump_params(**{"output.restart_every": 1})   # every snapshot a restart point
     return run(clump(), p, out, progress=False), out
 
 

@@ -308,12 +308,14 @@ def test_restart_real_hydro_is_bitwise(simulate, tmp_path):
     here with the restart on another OpenMP thread count (1 after a run on
     2, 2 after a run on 1): every parallel loop is over
     independent targets with a fixed summation order per target, so the
-    thread count does not change a bit."""
+    thread count does not change a bit.  Snapshot 9 is an ordinary one; its
+    exact state is the run's previous restart file, copied along with it."""
     r = simulate("sedov", SEDOV_N)
     paths = r.paths()
     k = len(paths) - 2
     src = tmp_path / os.path.basename(paths[k])
     shutil.copy(paths[k], src)
+    shutil.copytree(os.path.join(r.out, "restart"), tmp_path / "restart")
     threads = refsolver.max_threads()
     other = 1 if threads > 1 else 2            # another thread count than the run's
     w0 = time.perf_counter()

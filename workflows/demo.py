@@ -142,8 +142,9 @@ def simulate(folder, problem, *, progress=True) -> SimSummary:
     Notes
     -----
     If the last snapshot in ``folder`` was written with other parameters
-    (``output.t_end`` excepted, which a resumed run may extend), the run
-    starts afresh and replaces the old snapshots.
+    (``output.t_end`` excepted, which a resumed run may extend), or cannot
+    be continued exactly (`refsolver.simulation.NoRestartState`: its restart
+    file was removed), the run starts afresh and replaces the old snapshots.
     """
     from refsolver import simulation as sim
     params = problem.params
@@ -152,11 +153,14 @@ def simulate(folder, problem, *, progress=True) -> SimSummary:
     why = ""
     if found:
         # the last complete snapshot (an unreadable last file is skipped)
-        point = sim.find_resume_point(folder, params.output.prefix)
-        if point is None:
-            replaced, why = True, "no complete snapshot"
-        elif _comparable(point.params.to_dict()) != _comparable(params.to_dict()):
-            replaced, why = True, "snapshots of other parameters"
+        try:
+            point = sim.find_resume_point(folder, params.output.prefix)
+            if point is None:
+                replaced, why = True, "no complete snapshot"
+            elif _comparable(point.params.to_dict()) != _comparable(params.to_dict()):
+                replaced, why = True, "snapshots of other parameters"
+        except sim.NoRestartState:  # its restart files were removed or damaged
+            replaced, why = True, "no exact state of its last snapshot"
     t0 = time.perf_counter()
     if replaced:
         print(f"[demo] {folder} holds {why}: running afresh")

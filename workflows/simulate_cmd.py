@@ -15,8 +15,12 @@ then ``--t-end``.  With
 ``--restart SNAP`` or ``--resume`` the base is the snapshot's stored
 parameters instead of the problem's; ``--resume`` finds the last complete
 snapshot of the one run in ``--out`` from the files there, whatever its
-prefix (`refsolver.simulation.find_resume_point`).  Nothing from refsolver
-is imported until the command runs.
+prefix (`refsolver.simulation.find_resume_point`).  Both continue bitwise
+from the snapshot's exact state (`refsolver.simulation.restart_state`): its
+own integrator memory or the run's restart file ``--out/restart/`` that
+matches it; an ordinary snapshot without one is a clear error naming the
+snapshots that can be continued and ``--from`` for a new, approximate run.
+Nothing from refsolver is imported until the command runs.
 """
 from __future__ import annotations
 
@@ -48,7 +52,9 @@ def add_arguments(parser):
     parser.add_argument("--params", default=None, metavar="FILE.toml",
                         help="TOML file with [section] tables of parameters")
     parser.add_argument("--restart", default=None, metavar="SNAP",
-                        help="continue from this snapshot")
+                        help="continue from this snapshot, exactly: it needs the full "
+                             "state (a restart file, a snapshot of output.restart_every, "
+                             "or a matching restart file in SNAP's folder/restart)")
     parser.add_argument("--resume", action="store_true",
                         help="continue from the last complete snapshot in --out")
     parser.add_argument("--overwrite", action="store_true",
