@@ -629,13 +629,13 @@ def restart_state(path, *, loaded=None) -> RestartState:
     full = _full_state_snapshots(folder or ".", prefix)
     where = ("the snapshots of this run with the full state are {full} (continue from "
              "one with {restart}; the outputs after it are rewritten)" if full else
-             "none of this run's snapshots holds the full state ({restart_every} "
-             "writes some)")
+             "none of this run's snapshots holds the full state")
     err = _run_error("{path} holds no integrator memory (an ordinary snapshot) and no "
                      "restart file matches it: {reasons}. An exact continuation needs the "
-                     "state of that output; " + where + ". A new run from its particles "
-                     "(not bitwise the uninterrupted run: the timestep bins and "
-                     "start-of-step derivatives are recomputed): {from_}",
+                     "state of that output; " + where + ", and {restart_every} makes every "
+                     "K-th snapshot one that does. A new run from its particles (not "
+                     "bitwise the uninterrupted run: the timestep bins and start-of-step "
+                     "derivatives are recomputed): {from_}",
                      path=path, reasons="; ".join(reasons), full=", ".join(full))
     raise NoRestartState(str(err), err.cli_message)
 

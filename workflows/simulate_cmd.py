@@ -228,6 +228,10 @@ def run(args) -> int:
                                "it is needed to run a named problem") from None
         raise
     t = res.state.t
+    if res.restarted_from is not None:
+        source = ("" if res.state_from in (None, res.restarted_from)
+                  else f" (its exact state from {res.state_from})")
+        print(f"simulate: continued from {res.restarted_from}{source}")
     print(f"simulate: {len(res.paths)} snapshot(s) written to {os.path.abspath(args.out)}"
           f", t = {t:g} Myr, {res.state.step} steps, {res.wall_time:.1f} s")
     return 0
