@@ -43,7 +43,7 @@ section "Time integration and the run driver", describes the scheme; in short:
 The integrator memory lives in ``state.integrator`` (see
 `refsolver.timebins.MEMORY_KEYS`): keys starting ``g_`` are arrays over gas
 (first axis N), ``s_`` arrays over sinks (first axis M), other keys are
-scalars; keys starting ``_`` are transient (never written to snapshots).
+scalars; keys starting ``_`` are transient (never written to restart files).
 Use `refsolver.particle_edits` (`remove_gas`, `add_sinks`, `remove_sinks`)
 to change the particle set so this memory stays consistent.
 

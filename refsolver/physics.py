@@ -33,7 +33,7 @@ from .tree import Tree
 #: the last evaluation of each particle, used for the inactive ones.  The gas
 #: arrays (length N) carry the integrator's ``g_`` prefix, so that
 #: `refsolver.particle_edits.remove_gas` re-indexes them when gas is accreted and
-#: the run driver writes them to every snapshot as gas columns (exact
+#: the run driver writes them to the restart files as gas columns (exact
 #: restarts).  The sink arrays (length M) are transient (``_`` prefix: never
 #: written): the integrator evaluates every sink at every call
 #: (``sink_active=None``), so they are only read when a caller passes a

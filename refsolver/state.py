@@ -65,7 +65,8 @@ class State:
     integrator : dict
         Integrator memory needed to restart exactly (e.g. timestep bins,
         derivatives at the start of the step); arrays of length N or M, or
-        scalars.  Written into restart snapshots.
+        scalars.  Written into the restart files and full-state snapshots
+        (`refsolver.simulation`), not into ordinary snapshots.
     """
 
     t: float

@@ -203,8 +203,9 @@ def test_bytes_per_particle_are_those_of_the_columns_kept(sink_runs, tmp_path):
     columns kept), a restart file 88 plus the integrator memory's arrays,
     and nothing else grows with N: the state of the run's last output (real
     columns, memory and event log) tiled to 1e4 and 2e4 particles gives
-    files whose size grows by exactly that per particle, with the same fixed
-    part (headers, metadata, sinks, events) at both sizes.  The reduction
+    files whose size grows by that per particle (to half a byte: HDF5's
+    allocation), the fixed part (headers, metadata, sinks, events) being
+    the same at both sizes.  The reduction
     per particle is (88 + memory) / 88, here with the real physics' memory
     (rkf2, sinks)."""
     root, lean, _ = sink_runs
@@ -225,9 +226,10 @@ def test_bytes_per_particle_are_those_of_the_columns_kept(sink_runs, tmp_path):
             path = ct.write_snapshot(tmp_path / f"{n}_{memory}.h5", snap, events=events)
             sizes[n, memory] = os.path.getsize(path)
     for memory, slope in ((False, kept), (True, kept + mem)):
-        fixed = [sizes[n, memory] - slope * n for n in (10_000, 20_000)]
-        assert fixed[0] == fixed[1], (memory, fixed)     # exactly `slope` per particle
-        assert 0 < fixed[0] < slope * 10_000 / 10        # and a small fixed part
+        grows = (sizes[20_000, memory] - sizes[10_000, memory]) / 10_000
+        assert grows == pytest.approx(slope, abs=0.5), memory    # per particle
+        fixed = sizes[10_000, memory] - slope * 10_000
+        assert 0 < fixed < slope * 10_000 / 10                  # a small fixed part
     ratio = sizes[20_000, True] / sizes[20_000, False]
     assert ratio == pytest.approx((kept + mem) / kept, rel=0.05)
     print(f"{kept} B/particle lean, {kept + mem:.0f} restart file; at 2e4 particles "
