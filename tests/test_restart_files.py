@@ -436,3 +436,26 @@ def test_previous_layout_reads_restarts_and_resumes(tmp_path):
     assert os.path.exists(sim.restart_paths(old)[0])
     assert len(ct.open_series(str(old))) == 6
 
+
+
+def test_demo_runs_afresh_when_its_restart_files_are_gone(tmp_path, capsys):
+    """The demo owns its folder: a last snapshot without an exact state (the
+    restart folder removed) makes it run afresh and say why, instead of
+    stopping at `NoRestartState`."""
+    from refsolver.problems import make_problem
+    from workflows.demo import simulate
+    problem = make_problem("evrard", n=100)
+    problem.params.output.dt_out = 0.05
+    problem.params.output.t_end = 0.05
+    simulate(str(tmp_path), problem, progress=False)
+    shutil.rmtree(tmp_path / sim.RESTART_DIR)
+    with pytest.raises(sim.NoRestartState):
+        sim.find_resume_point(tmp_path)
+    capsys.readouterr()
+    problem = make_problem("evrard", n=100)
+    problem.params.output.dt_out = 0.05
+    problem.params.output.t_end = 0.05
+    summary = simulate(str(tmp_path), problem, progress=False)
+    assert summary.replaced and summary.written == 2
+    assert "no exact state of its last snapshot: running afresh" in capsys.readouterr().out
+    assert sim.find_resume_point(tmp_path).state_from == sim.restart_paths(tmp_path)[0]
