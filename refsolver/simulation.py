@@ -5,10 +5,11 @@ t = k * ``output.dt_out`` for k = 0 .. t_end/dt_out in clustertrace's own
 format (`clustertrace.io.ctformat`, docs/format.md), each with the event log
 of its interval, the full parameters and the physical state: what the
 analysis reads (88 bytes per gas particle).  The integrator memory, which a
-bitwise-exact continuation needs as well (about twice as much again), goes
-into the rolling restart file ``restart/{prefix}_restart.h5`` of the output
-folder, rewritten (atomically) at every output, and into every
-``output.restart_every``-th snapshot if that is set.  A run continues
+bitwise-exact continuation needs as well (272 bytes per particle with rkf2),
+goes into the rolling restart file ``restart/{prefix}_restart.h5`` of the
+output folder, rewritten (atomically) at every output, into the first
+snapshot of a run and into every ``output.restart_every``-th snapshot if
+that is set.  A run continues
 bitwise as the uninterrupted run from the last complete snapshot
 (``resume=True``) or from any snapshot with an exact state
 (``restart=path``; `restart_state` says which those are).  Code units: pc,
