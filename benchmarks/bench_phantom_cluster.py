@@ -73,6 +73,7 @@ def _time_log(path):
     return {"wall_s": wall_s, "user_s": float(grab(r"User time \(seconds\): ([0-9.]+)")),
             "sys_s": float(grab(r"System time \(seconds\): ([0-9.]+)")),
             "peak_rss_kb": int(grab(r"Maximum resident set size \(kbytes\): ([0-9]+)")),
+            "command_timed": grab(r'Command being timed: "(.*)"'),
             "source": f"/usr/bin/time -v log {os.path.abspath(path)}"}
 
 
@@ -83,7 +84,7 @@ def _run_facts(out):
     with h5py.File(os.path.join(out, snaps[-1]), "r") as fh:
         meta = json.loads(fh.attrs["meta_json"])
         t = float(fh.attrs["time"])
-    integ = meta.get("integrator", {})
+    integ = meta.get("counters") or meta.get("integrator", {})
     return {"snapshots": len(snaps), "t_end_myr": t, "steps": meta.get("step"),
             "n_eval": integ.get("n_eval"), "n_updates": integ.get("n_updates")}
 

@@ -43,6 +43,9 @@ __all__ = ["NoRestartState", "RestartState", "ResumePoint", "RunError", "RunResu
 CODE_NAME = "refsolver"
 #: Prefix of the snapshot columns holding the integrator memory.
 MEMORY_COLUMN_PREFIX = "rs_"
+#: Integrator counters every snapshot carries in ``meta["counters"]`` (restart
+#: files also hold them with the rest of the memory in ``meta["integrator"]``).
+RUN_COUNTERS = ("n_eval", "n_updates")
 #: Subfolder of a run's output folder that holds its rolling restart files
 #: (a subfolder, so that `clustertrace.open_series` of the output folder,
 #: which reads the files of the folder itself, never takes them for
@@ -423,6 +426,8 @@ def state_snapshot(state: State, params: SimParams, *, index, problem=None,
     -------
     Snapshot
         Gas columns id, pos, vel, mass, h, u, rho (88 bytes per particle);
+        ``meta["counters"]``: the run's derivative evaluations and particle
+        updates so far (`RUN_COUNTERS`, for cost per update);
         sink columns id, pos, vel, mass, t_form, r_acc, r_in, spin.  With
         ``memory``, plus one ``rs_<key>`` column per integrator memory array
         (docs/solver.md) and the memory's scalars in ``meta["integrator"]``
@@ -436,7 +441,8 @@ def state_snapshot(state: State, params: SimParams, *, index, problem=None,
              "r_acc": np.full(m, params.sinks.r_out), "r_in": np.full(m, params.sinks.r_in),
              "spin": state.sink_spin}
     meta = {"code": CODE_NAME, "problem": problem, "output_index": int(index),
-            "step": int(state.step), "params": params.to_dict()}
+            "step": int(state.step), "params": params.to_dict(),
+            "counters": {k: int(state.integrator.get(k, 0)) for k in RUN_COUNTERS}}
     if memory:
         scalars, columns = {}, {}
         for key, val in state.integrator.items():
