@@ -120,7 +120,10 @@ class TraceResult:
         "bridge").  A cluster missing for up to ``gap`` snapshots has nodes
         there with ``bridged=True`` and no mass (NaN, ``n_members`` 0), joined
         by "bridge" edges whose ``mass`` is the sink mass that came back;
-        every other node has ``bridged=False``.
+        one whose sinks come back inside another cluster within ``gap``
+        snapshots has its bridged nodes end in a "merger" edge (a late
+        merger, recorded in ``events`` where the sinks return); every other
+        node has ``bridged=False``.
     tracks : pandas.DataFrame
         Tidy table ``cluster, snapshot, time, mass, n_members, x, y, z, vx,
         vy, vz``.
@@ -379,6 +382,33 @@ def _bridge(dormant, b: _Step, lb, info, j, gap, together):
     return out
 
 
+def _late_mergers(dormant, b: _Step, lb, j, gap, together):
+    """Dormant clusters whose sinks come back inside another cluster at step j.
+
+    A dormant cluster D (dissolved, last seen at most ``gap`` snapshots
+    before j - 1, not bridged at j) whose sinks come back together (at least
+    ``together`` of its sink mass still present at j, masses at D's last
+    step) in one cluster B at j merged into B: the finder lost D for a few
+    snapshots while it fell into B (a flicker of the background cut, as two
+    subclusters meet).  Returns {D: (label_b, last)}.
+    """
+    out = {}
+    for D, d in dormant.items():
+        if j - d["last"] - 1 > gap:
+            continue
+        _, ia, ib = np.intersect1d(d["ids"], b.ids, assume_unique=True, return_indices=True)
+        present = float(d["mass"][ia].sum())
+        sel = lb[ib] >= 0
+        if present <= 0 or not sel.any():
+            continue
+        uniq, inv = np.unique(lb[ib][sel], return_inverse=True)
+        by_a = np.bincount(inv, weights=d["mass"][ia][sel])
+        k = int(np.argmax(by_a))               # ties: the lower label
+        if by_a[k] >= together * present:
+            out[D] = (int(uniq[k]), d["last"])
+    return out
+
+
 def _smooth(steps, window, from_other):
     """Fill membership gaps of up to window-1 snapshots (in traced ids)."""
     if window < 2 or len(steps) < 3:
@@ -420,7 +450,11 @@ def _trace_labels(steps, direction, label_attr, gap=0, together=0.5):
 
     A cluster that dissolves and comes back within ``gap`` snapshots keeps
     its id (`_bridge`); its dissolution is then struck off and the step
-    where it returns records the bridge in ``info["bridged"]``.
+    where it returns records the bridge in ``info["bridged"]``.  One whose
+    sinks come back inside another cluster within ``gap`` snapshots merged
+    into it (`_late_mergers`): its dissolution is struck off and the step
+    records ``info["merged_late"]`` = {D: (traced id it merged into, last
+    step seen)}.
     """
     first = getattr(steps[0], label_attr)
     uniq = np.unique(first[first >= 0])
@@ -444,6 +478,12 @@ def _trace_labels(steps, direction, label_attr, gap=0, together=0.5):
             if mapping[B] is None:
                 mapping[B] = next_id
                 next_id += 1
+        info["merged_late"] = {}
+        if gap > 0:
+            for D, (B, last) in _late_mergers(dormant, cur, lb, i, gap, together).items():
+                info["merged_late"][D] = (mapping[B], last)
+                infos[last + 1]["dissolved"].remove(D)
+                del dormant[D]
         for A in info["dissolved"]:
             mem = prev.labels == A
             dormant[A] = dict(last=i - 1, ids=prev.ids[mem], mass=prev.mass[mem])
@@ -579,9 +619,20 @@ def _events_and_tree(steps, infos, major_fraction):
         base = dict(snapshot=j, time=t1, t_before=t0)
         merged_into = {A: ids_b[B] for A, B in info["merged_into"].items()}
         split_parent = {ids_b[B]: A for B, A in info["parent_b"].items()}
+        # sinks of a cluster lost for a few snapshots that come back inside
+        # another at j count as that cluster's at j - 1 (unclustered there),
+        # so the merger is neither accretion events nor accreted mass
+        la_eff, late = a.labels, {}
+        if info["merged_late"]:
+            la_eff = a.labels.copy()
+            for D, (tb, last) in info["merged_late"].items():
+                src = steps[last]
+                was_d = np.isin(a.ids, src.ids[src.labels == D], assume_unique=True)
+                la_eff[was_d & (a.labels == -1)] = D
+                late[D] = tb
 
         def kind_of_move(A, B):
-            if merged_into.get(A) == B:
+            if merged_into.get(A) == B or late.get(A) == B:
                 return "merger"
             if split_parent.get(B) == A:
                 return "split"
@@ -609,8 +660,8 @@ def _events_and_tree(steps, infos, major_fraction):
                 rows.append(_row(base, "formation", tb, mass=mb[tb]))
         for A in sorted(info["dissolved"]):
             rows.append(_row(base, "dissolution", A, mass=ma[A], mass_cluster=ma[A]))
-        rows += _sink_event_rows(base, a, a.labels, b, b.labels, cont, ma, kind_of_move)
-        budget += _budget_rows(base, cont, a, a.labels, b, b.labels, kind_of_move)
+        rows += _sink_event_rows(base, a, la_eff, b, b.labels, cont, ma, kind_of_move)
+        budget += _budget_rows(base, cont, a, la_eff, b, b.labels, kind_of_move)
         # clusters back after a gap: bridged nodes, and the link from the last
         # snapshot seen (the sinks' moves over the whole gap)
         for D, last in sorted(info["bridged"].items()):
@@ -633,6 +684,26 @@ def _events_and_tree(steps, infos, major_fraction):
             rows += _sink_event_rows(bbase, src, la, b, lb, {D}, {D: md},
                                      lambda A, B: "transfer")
             budget += _budget_rows(bbase, {D}, src, la, b, lb, lambda A, B: "transfer")
+        # clusters lost for a few snapshots that come back inside another:
+        # mergers, seen at j; the tree bridges the gap to the merger edge
+        for D, (tb, last) in sorted(info["merged_late"].items()):
+            src = steps[last]
+            md = float(src.mass[src.labels == D].sum())
+            # the mass it brings: its sinks unclustered at j - 1, in tb at j
+            # (as the budget counts them)
+            _, ia, ib = np.intersect1d(a.ids, b.ids, assume_unique=True, return_indices=True)
+            cm = float(b.mass[ib][(la_eff[ia] == D) & (b.labels[ib] == tb)].sum())
+            for k in range(last + 1, j):
+                g.add_node((int(D), k), mass=np.nan, n_members=0, x=np.nan, y=np.nan,
+                           z=np.nan, time=steps[k].time, bridged=True)
+            chain = [(int(D), k) for k in range(last, j)]
+            for u, v in zip(chain[:-1], chain[1:]):
+                g.add_edge(u, v, mass=cm, kind="bridge")
+            g.add_edge(chain[-1], (int(tb), j), mass=cm, kind="merger")
+            frac = cm / mb[tb] if mb.get(tb) else np.nan
+            rows.append(_row(dict(base, t_before=src.time), "merger", tb, other=int(D),
+                             mass=cm, mass_cluster=ma.get(tb, np.nan), mass_other=md,
+                             fraction=frac, major=bool(frac > major_fraction)))
     events = pd.DataFrame(rows, columns=EVENT_COLUMNS)
     if len(events):
         events = events.astype({"snapshot": "int64", "cluster": "int64", "other": "int64",

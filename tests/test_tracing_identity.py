@@ -249,3 +249,36 @@ def test_config_default_gap_is_the_library_default():
     from clustertrace.tracing import DEFAULT_GAP
     from workflows.config import DEFAULTS
     assert DEFAULTS["tracing"]["gap"] == DEFAULT_GAP
+
+
+@pytest.mark.parametrize("direction", ["backward", "forward"])
+def test_cluster_lost_while_it_falls_into_another_is_a_merger(direction):
+    # B vanishes at snapshots 3-4 (a flicker of the background cut) and its
+    # sinks are back inside A at 5: a merger of B into A seen at 5, not a
+    # dissolution; its sinks are merged mass, not accretion
+    snaps, al = _scene(8, hidden=(3, 4), moved=(5, 60))
+    res = trace(snaps, direction=direction)
+    a0, b0 = _id_of(res, 0, al, 0), _id_of(res, 0, al, 1)
+    assert _id_of(res, 5, al, 1) == a0
+    assert not len(res.events_of("dissolution")), res.events
+    mer = res.events_of("merger")
+    assert len(mer) == 1
+    m = mer.iloc[0]
+    assert (m["cluster"], m["other"], m["snapshot"]) == (a0, b0, 5)
+    assert m["t_before"] == pytest.approx(2 * DT) and m["time"] == pytest.approx(5 * DT)
+    in_a = res.labels[5].to_numpy()[al.tag == 1] == a0
+    assert m["mass"] == pytest.approx(al.mass[al.tag == 1][in_a].sum())
+    assert m["mass"] > 0.9 * 800.0 and bool(m["major"])
+    assert not len(res.events_of("accretion").query("snapshot == 5"))
+    bud = res.budget.set_index(["cluster", "snapshot"]).loc[(a0, 5)]
+    assert bud["merged_in"] == pytest.approx(m["mass"]) and bud["accreted"] == 0
+    assert abs(bud["residual"]) < 1e-9 * bud["mass_after"]
+    # the tree: B's branch bridged over 3-4, then a merger edge into A at 5
+    g = res.tree
+    assert all(g.nodes[(b0, k)]["bridged"] for k in (3, 4))
+    assert g.edges[(b0, 4), (a0, 5)]["kind"] == "merger"
+    assert nx.has_path(g, (b0, 0), (a0, 7))
+    assert res.lifetimes.set_index("cluster").loc[b0, "end"] == "merger"
+    # with gap=0 the thesis's snapshot-to-snapshot rule sees a dissolution
+    res0 = trace(snaps, direction=direction, gap=0)
+    assert len(res0.events_of("dissolution")) == 1 and not len(res0.events_of("merger"))
