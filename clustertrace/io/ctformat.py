@@ -11,7 +11,9 @@ One file per snapshot::
 
 Files are written to a temporary name in the target folder and renamed when
 complete, so an interrupted write never leaves a half-written snapshot under
-the final name.
+the final name.  Strings are fixed-length attributes (no global heap) in
+HDF5 1.8 object headers (checksummed metadata); older files' variable-length
+strings are read after a check of their heap (`hdf5_vlen`).
 """
 from __future__ import annotations
 
@@ -38,6 +40,24 @@ FORMAT_VERSION = 1
 
 _EVENT_UNITS = {"time": cu.TIME, "pos": cu.LENGTH, "vel": cu.VELOCITY,
                 "mass": cu.MASS}
+
+#: HDF5 file-format bounds of the files we write: the 1.8 object headers,
+#: which carry a checksum (a flipped metadata bit is an error, not a changed
+#: value), and no limit on an attribute's size (``meta_json``).  Readable by
+#: HDF5 1.8 and later.
+LIBVER = ("v108", "latest")
+
+
+def _set_str(obj, name, text):
+    """Write ``text`` as a scalar fixed-length UTF-8 string attribute.
+
+    Fixed-length strings are stored in the attribute itself; a
+    variable-length one lives in a global heap, on whose damage HDF5 can
+    hang (issue 17, `clustertrace.io.hdf5_vlen`).
+    """
+    data = text.encode("utf-8", "surrogateescape")
+    obj.attrs.create(name, np.array(data, dtype=h5py.string_dtype("utf-8",
+                                                                 max(len(data), 1))))
 
 
 def _unit_string(unit):
@@ -92,12 +112,12 @@ def write_snapshot(path, snapshot: Snapshot, *, events: EventLog | None = None,
     if events is None and snapshot.has_events:
         events = snapshot.events
     with atomic_path(path) as tmp:
-        with h5py.File(tmp, "w") as f:
-            f.attrs["format"] = FORMAT_NAME
+        with h5py.File(tmp, "w", libver=LIBVER) as f:
+            _set_str(f, "format", FORMAT_NAME)
             f.attrs["format_version"] = FORMAT_VERSION
             f.attrs["time"] = snapshot.time
-            f.attrs["time_unit"] = _unit_string(cu.TIME)
-            f.attrs["meta_json"] = json.dumps(snapshot.meta, default=str)
+            _set_str(f, "time_unit", _unit_string(cu.TIME))
+            _set_str(f, "meta_json", json.dumps(snapshot.meta, default=str))
             for kind in ("gas", "sinks"):
                 pset = getattr(snapshot, kind)
                 grp = f.create_group(kind)
@@ -106,7 +126,7 @@ def write_snapshot(path, snapshot: Snapshot, *, events: EventLog | None = None,
                     arr = np.asarray(pset[name])
                     ds = grp.create_dataset(name, data=arr, compression=compression)
                     spec = SCHEMAS[kind].get(name)
-                    ds.attrs["unit"] = _unit_string(spec[2] if spec else None)
+                    _set_str(ds, "unit", _unit_string(spec[2] if spec else None))
             if events is not None:
                 since = events.t_start if events_since is None else events_since
                 f.attrs["events_since"] = float(since)
@@ -123,14 +143,14 @@ def _write_events(grp, ev: EventLog):
                        ("vel", ["vx", "vy", "vz"]), ("mass", ["mass"])):
         data = a[cols].to_numpy(np.float64)
         ds = acc.create_dataset(name, data=data[:, 0] if len(cols) == 1 else data)
-        ds.attrs["unit"] = _unit_string(_EVENT_UNITS[name])
+        _set_str(ds, "unit", _unit_string(_EVENT_UNITS[name]))
     cre = grp.create_group("sink_creation")
     c = ev.creation.sort_values("sink_id", kind="stable")
     members = ev.creation_members
     cre.create_dataset("sink_id", data=c["sink_id"].to_numpy(np.int64))
     cre.create_dataset("protosink_id", data=c["protosink_id"].to_numpy(np.int64))
     ds = cre.create_dataset("time", data=c["time"].to_numpy(np.float64))
-    ds.attrs["unit"] = _unit_string(cu.TIME)
+    _set_str(ds, "unit", _unit_string(cu.TIME))
     ids, offsets = [], [0]
     for sid in c["sink_id"]:
         m = members.loc[members["sink_id"] == sid, "gas_id"].to_numpy(np.int64)
@@ -143,13 +163,16 @@ def _write_events(grp, ev: EventLog):
 
 # ---------------------------------------------------------------------- read
 def sniff(path) -> bool:
-    """True if ``path`` is an HDF5 file carrying our format attribute."""
+    """True if ``path`` is an HDF5 file carrying our format attribute.
+
+    The attribute is read through `hdf5_header.string` (a variable-length
+    one of an older file only once its global heap has been checked).
+    """
+    def read(root):
+        return h5h.string(root, "format") == FORMAT_NAME
+
     try:
-        with open(path, "rb") as fh:
-            if fh.read(8) != b"\x89HDF\r\n\x1a\n":
-                return False
-        with h5py.File(path, "r") as f:
-            return f.attrs.get("format") == FORMAT_NAME
+        return bool(h5h.read_index(path, read))
     except Exception:  # a sniffer never raises: a corrupt file is simply not ours
         return False
 
@@ -168,12 +191,12 @@ def index(path, **kwargs) -> SeriesEntry | None:
     path = os.fspath(path)
 
     def read(root):
-        if h5h.vlen_str(root, "format") != FORMAT_NAME:
+        if h5h.string(root, "format") != FORMAT_NAME:
             return None
         if int(h5h.scalar(root, "format_version")) != FORMAT_VERSION:
             return None
         time = float(h5h.scalar(root, "time")) * _unit_factor(
-            h5h.vlen_str(root, "time_unit"), cu.TIME)
+            h5h.string(root, "time_unit"), cu.TIME)
         counts = []
         for kind in ("gas", "sinks"):
             grp = h5h.group(root, kind)
@@ -276,7 +299,7 @@ def _shape_and_unit(grp, name):
     try:
         ds = h5d.open(grp.id, name.encode("utf-8", "surrogateescape"))
         shape = ds.shape
-        return None if shape is None else (shape, h5h.vlen_str(ds, "unit"))
+        return None if shape is None else (shape, h5h.string(ds, "unit"))
     except Exception:
         return None
 
@@ -292,12 +315,20 @@ def _why_not_column(grp, name, field):
         return field, "a column dataset; its dataspace is empty (no shape)"
     if not h5h.has_attr(ds, "unit"):
         return f"{field}.attrs['unit']", "a unit attribute; missing"
-    return f"{field}.attrs['unit']", "a scalar variable-length string; it is not"
+    try:
+        h5h.string(ds, "unit")
+    except h5h.Damaged as exc:
+        return f"{field}.attrs['unit']", str(exc)
+    except Exception:
+        pass
+    return f"{field}.attrs['unit']", "a scalar string; it is not"
 
 
 def _root_str(path, root, name):
     try:
-        return h5h.vlen_str(root, name)
+        return h5h.string(root, name)
+    except h5h.Damaged as exc:
+        raise FormatError(path, f"/.attrs['{name}']", str(exc)) from None
     except h5h.Unsupported:
         if not h5h.has_attr(root, name):
             raise SnapshotError(path, f"/.attrs['{name}']", "the attribute; missing") \
@@ -354,6 +385,8 @@ class _EventReader:
                     if name not in g[sub]:
                         raise SnapshotError(path, f"/events/{sub}/{name}",
                                             "the dataset; missing")
+                    _check_event_shape(path, g[sub][name], f"/events/{sub}/{name}",
+                                       2 if name in ("pos", "vel") else 1)
             a = g["accretion"]
             cols = {}
             for name in ("time", "pos", "vel", "mass"):
@@ -396,13 +429,28 @@ class _EventReader:
                         t_end=self.t_end)
 
 
+def _check_event_shape(path, ds, field, ndim):
+    """An event dataset must be a numeric array of ``ndim`` dimensions
+    ((K,) or (K, 3))."""
+    if not isinstance(ds, h5py.Dataset):
+        raise SnapshotError(path, field, f"a dataset; found {type(ds).__name__}")
+    shape = ds.shape
+    if shape is None or len(shape) != ndim or (ndim == 2 and shape[1] != 3) \
+            or ds.dtype.kind not in "iuf":
+        want = "(K,)" if ndim == 1 else "(K, 3)"
+        raise SnapshotError(path, field, f"a numeric array of shape {want}; found "
+                            f"shape {shape}, dtype {ds.dtype}")
+
+
 def _event_unit(path, ds, where):
     """The ``unit`` attribute of an event dataset ("" when absent), read with
     the low-level calls only (see `_shape_and_unit`)."""
     if not h5h.has_attr(ds.id, "unit"):
         return ""
     try:
-        return h5h.vlen_str(ds.id, "unit")
+        return h5h.string(ds.id, "unit")
+    except h5h.Damaged as exc:
+        raise SnapshotError(path, f"/events/{where}.attrs['unit']", str(exc)) from None
     except h5h.Unsupported:
         raise SnapshotError(path, f"/events/{where}.attrs['unit']",
                             "a scalar string") from None

@@ -13,7 +13,8 @@ benchmarks/bench_open_series.py).  On 1,000 small files that is the
 difference between a few seconds and under one.
 
 Only simple cases are handled: numeric scalars and arrays, and scalar
-variable-length strings.  Anything else (a missing attribute where one is
+strings (fixed- or variable-length; a variable-length one only after its
+global heap has been checked, `clustertrace.io.hdf5_vlen`).  Anything else (a missing attribute where one is
 required, another type, an empty dataspace, a link that is not a group)
 raises `Unsupported`, and the caller falls back to the ordinary reader, which
 gives the value or the error message it always gave.  A value returned here is
@@ -196,19 +197,43 @@ def scalar(oid, name, default=_MISSING):
 _STR_MTYPES = {}
 
 
-def vlen_str(oid, name):
-    """A scalar variable-length string attribute, decoded as h5py does
-    (utf-8, surrogateescape); `Unsupported` for any other type or shape."""
+class Damaged(Exception):
+    """A variable-length string attribute whose global heap would make HDF5
+    hang or read outside the file (`clustertrace.io.hdf5_vlen`)."""
+
+
+def string(oid, name):
+    """A scalar string attribute, fixed- or variable-length, decoded as h5py
+    does (utf-8, surrogateescape; a fixed-length one without its padding);
+    `Unsupported` for any other type or shape.
+
+    A variable-length string is read only after `hdf5_vlen.check_vlen_attr`
+    has checked its global heap (`Damaged` if HDF5 would hang on it).
+    """
     bname = _b(name)
     if not h5a.exists(oid, bname):
         raise Unsupported(name)
     a = h5a.open(oid, bname)
     t = a.get_type()
-    if t.get_class() != h5t.STRING or not t.is_variable_str():
+    if t.get_class() != h5t.STRING:
         raise Unsupported(name)
     space = a.get_space()
     if space.get_simple_extent_type() != h5s.SCALAR:
         raise Unsupported(name)
+    if not t.is_variable_str():
+        buf = np.zeros((), dtype=f"S{t.get_size()}")
+        a.read(buf, mtype=t)             # as stored: no character-set conversion
+        v = bytes(buf[()])
+        if t.get_strpad() == h5t.STR_SPACEPAD:
+            v = v.rstrip(b" ")
+        return v.decode("utf-8", "surrogateescape")
+    from . import hdf5_vlen
+    try:
+        hdf5_vlen.check_vlen_attr(oid, name)
+    except hdf5_vlen.Damaged as exc:
+        raise Damaged(f"a readable variable-length string; {exc}") from None
+    except hdf5_vlen.Unverifiable:
+        pass   # not in the header (dense storage): HDF5 reads it unchecked
     cset = t.get_cset()
     if cset not in _STR_MTYPES:
         enc = "utf-8" if cset == h5t.CSET_UTF8 else "ascii"
