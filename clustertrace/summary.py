@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from .core.snapshot import Snapshot, SnapshotSeries
 
-__all__ = ["describe_snapshot", "describe_series"]
+__all__ = ["describe_snapshot", "describe_series", "absent_lines"]
 
 
 def describe_snapshot(snap: Snapshot) -> str:
@@ -16,6 +16,7 @@ def describe_snapshot(snap: Snapshot) -> str:
              f"{', '.join(snap.gas.columns) or '-'}",
              f"sinks:   {len(snap.sinks)}; columns: "
              f"{', '.join(snap.sinks.columns) or '-'}"]
+    lines += absent_lines(snap)
     if snap.units:
         lines.append("units:   " + ", ".join(f"{k}={v}" for k, v in
                                               sorted(snap.units.items())))
@@ -28,6 +29,33 @@ def describe_snapshot(snap: Snapshot) -> str:
     return "\n".join(lines)
 
 
+def absent_lines(snap: Snapshot, note="") -> list:
+    """Lines naming the columns of the snapshot's format that it lacks, per
+    particle kind with particles (`clustertrace.io.registry.absent_columns`):
+    optional ones, and for our format those the analysis needs.
+
+    Parameters
+    ----------
+    snap : Snapshot
+    note : str
+        Appended to each label (e.g. " (first snapshot)").
+
+    Returns
+    -------
+    list of str
+        Empty when nothing is absent (or the format declares no columns).
+    """
+    from .io.registry import absent_columns
+    lines = []
+    for kind, (required, optional) in absent_columns(snap).items():
+        if required:
+            lines.append(f"{kind} columns absent, needed by the analysis{note}: "
+                         + ", ".join(required))
+        if optional:
+            lines.append(f"{kind} columns absent, optional{note}: " + ", ".join(optional))
+    return lines
+
+
 def describe_series(series: SnapshotSeries) -> str:
     """A table of the snapshots of a series: time, gas and sink counts, events."""
     rows = [f"series:  {len(series)} snapshots, t = {series.times[0]:.6g} .. "
@@ -36,6 +64,7 @@ def describe_series(series: SnapshotSeries) -> str:
     rows.append(f"format:  {first.format}")
     rows.append(f"gas columns:  {', '.join(first.gas.columns) or '-'}")
     rows.append(f"sink columns: {', '.join(first.sinks.columns) or '-'}")
+    rows += absent_lines(first, " (first snapshot)")
     if first.units:
         rows.append("units:   " + ", ".join(f"{k}={v}" for k, v in
                                               sorted(first.units.items())))

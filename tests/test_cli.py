@@ -84,3 +84,71 @@ def test_assigned_warning_is_the_pipeline_summary_threshold():
     from clustertrace.reconstruct import ASSIGNED_WARNING
     from workflows.figures_stage import ASSIGNED_WARNING as summary
     assert ASSIGNED_WARNING == summary
+
+
+def _absent(out):
+    """{label: [columns]} of the "... columns absent, ...: a, b" lines of info."""
+    lines = [ln for ln in out.splitlines() if " columns absent, " in ln]
+    return {ln.split(":")[0]: ln.split(": ", 1)[1].split(", ") for ln in lines}
+
+
+def test_info_lists_the_absent_optional_columns(tmp_path, capsys):
+    """Issue 17: ``info`` names, per particle kind, the columns of the format
+    that the file lacks.  On the real files of tests/data and shared/data,
+    and on a copy with one optional dataset removed, which then appears in
+    the list (and a removed required one is an error naming the dataset)."""
+    import os
+    import shutil
+    import h5py
+    import pytest
+    from conftest import SHARED_DATA, TEST_DATA
+    dust = os.path.join(TEST_DATA, "phantom-hdf5", "dustmixture_00000.h5")
+    assert main(["info", dust]) == 0
+    got = _absent(capsys.readouterr().out)
+    assert got == {"gas columns absent, optional": ["id", "u", "poten", "alpha",
+                                                    "temperature"],
+                   "sinks columns absent, optional": ["t_form"]}
+    copy = tmp_path / "dust_00000.h5"
+    shutil.copy(dust, copy)
+    with h5py.File(copy, "r+") as f:
+        del f["particles/divv"]
+    assert main(["info", str(copy)]) == 0
+    got = _absent(capsys.readouterr().out)
+    assert got["gas columns absent, optional"] == ["id", "u", "poten", "divv", "alpha",
+                                                   "temperature"]
+    with h5py.File(copy, "r+") as f:
+        del f["particles/h"]
+    assert main(["info", str(copy)]) == 2
+    err = capsys.readouterr().err
+    assert str(copy) in err and "/particles/h" in err and "missing h" in err
+    # a GIZMO file with every optional sink column: nothing listed
+    assert main(["info", os.path.join(TEST_DATA, "gizmo", "snapshot_200_stars.hdf5")]) == 0
+    assert _absent(capsys.readouterr().out) == {}
+    # our format: the toy series lacks no gas column; a series reports its
+    # first snapshot's
+    write_toy_series(tmp_path / "run", n_gas=300, n_snapshots=2)
+    assert main(["info", str(tmp_path / "run")]) == 0
+    assert _absent(capsys.readouterr().out) == {}
+    blast = os.path.join(SHARED_DATA, "phantom-native", "blast_00010")
+    if not os.path.exists(blast):
+        pytest.skip("shared/data/phantom-native is absent")
+    assert main(["info", blast]) == 0
+    assert _absent(capsys.readouterr().out) == {"gas columns absent, optional": ["poten",
+                                                                                 "dt"]}
+    run = os.path.join(SHARED_DATA, "phantom-cluster")
+    assert main(["info", run]) == 0
+    assert _absent(capsys.readouterr().out) == {
+        "gas columns absent, optional (first snapshot)": ["u"]}
+
+
+def test_info_names_what_our_format_needs(tmp_path, capsys):
+    """A snapshot of ours without ``pos`` for its sinks opens (columns are
+    checked where they are used); info says the analysis needs it."""
+    import numpy as np
+    import clustertrace as ct
+    p = tmp_path / "s.h5"
+    ct.write_snapshot(p, ct.Snapshot(0.5, sinks={"id": np.arange(3), "mass": np.ones(3)}))
+    assert main(["info", str(p)]) == 0
+    assert _absent(capsys.readouterr().out) == {
+        "sinks columns absent, needed by the analysis": ["pos"],
+        "sinks columns absent, optional": ["vel", "t_form", "r_acc", "r_in", "spin"]}

@@ -127,3 +127,27 @@ def test_length_mismatch(tmp_path):
         f["header/nptmass"][...] = 3
     with pytest.raises(SnapshotError, match="nptmass"):
         read_phantom_hdf5(p)
+
+
+def test_required_datasets(tmp_path):
+    """Issue 17: h (and, in a full dump, vxyz) of the gas and m (and vxyz) of
+    the sinks are required: a file without one is an error naming the file
+    and dataset, never a snapshot without the column.  A small dump (file
+    identifier ``ST:``) has no velocities."""
+    import shutil
+    src = os.path.join(TEST_DATA, "phantom-hdf5", "dustmixture_00000.h5")
+    for where in ("particles/h", "particles/vxyz", "sinks/m", "sinks/vxyz"):
+        p = tmp_path / f"{where.replace('/', '_')}.h5"
+        shutil.copy(src, p)
+        with h5py.File(p, "r+") as f:
+            f.move(where, where + "_")           # a damaged name
+        with pytest.raises(SnapshotError) as err:
+            read_phantom_hdf5(p)
+        assert str(p) in str(err.value) and f"/{where}" in str(err.value)
+    p = tmp_path / "small.h5"
+    shutil.copy(src, p)
+    with h5py.File(p, "r+") as f:
+        del f["particles/vxyz"], f["sinks/vxyz"], f["header/fileident"]
+        f["header/fileident"] = np.bytes_("ST:Phantom:1.4.0 (hydro+1dust)")
+    snap = read_phantom_hdf5(p)
+    assert "vel" not in snap.gas and "vel" not in snap.sinks and len(snap.gas["h"]) == 1000

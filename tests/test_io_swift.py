@@ -106,3 +106,17 @@ def test_swift_conversion_factor_checked(tmp_path):
     p = write_swift(str(tmp_path / "a.hdf5"), bad_cf=True)
     with pytest.raises(SnapshotError, match="Conversion factor"):
         ct.open_snapshot(p)
+
+
+@pytest.mark.parametrize("where", ["PartType0/Velocities", "PartType0/Masses",
+                                   "PartType0/SmoothingLengths", "PartType3/Velocities",
+                                   "PartType3/Masses"])
+def test_swift_required_datasets(tmp_path, where):
+    """Issue 17: a particle type without velocities or masses (gas: or
+    smoothing lengths) is an error naming the dataset, not a missing column."""
+    p = write_swift(tmp_path / "s.hdf5")
+    with h5py.File(p, "r+") as f:
+        f.move(where, where + "_x")
+    with pytest.raises(SnapshotError) as err:
+        ct.open_snapshot(p, format="swift")
+    assert str(p) in str(err.value) and f"/{where}" in str(err.value)

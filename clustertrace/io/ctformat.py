@@ -469,6 +469,12 @@ def _check_protosinks(path, sid, off, mids, proto):
     return proto
 
 
+#: Columns per kind (`registry.absent_columns`): required = what the analysis
+#: needs (docs/format.md; not checked at open), optional = the other
+#: columns of the spec.
+COLUMNS = {"gas": (("id", "pos", "mass"), ("vel", "h", "u", "rho")),
+           "sinks": (("id", "pos", "mass"), ("vel", "t_form", "r_acc", "r_in", "spin"))}
+
 register(Format(FORMAT_NAME, sniff, lambda path, **kw: read_snapshot(path),
                 "clustertrace HDF5 snapshot (docs/format.md)", index=index,
-                exclusive=True, container="hdf5"))
+                exclusive=True, container="hdf5", columns=COLUMNS))

@@ -505,6 +505,13 @@ class _Loader:
         raise KeyError(name)
 
 
+#: Our columns per kind (`registry.absent_columns`): required (Coordinates,
+#: Velocities, Masses or MassTable) and optional.
+COLUMNS = {"gas": (("pos", "vel", "mass"), ("id", "h", "rho", "u", "poten")),
+           "sinks": (("pos", "vel", "mass"), ("id", "r_acc", "t_form", "mass_star",
+                                              "mass_reservoir", "mdot", "r_search",
+                                              "spin_specific", "poten"))}
+
 register(Format(FORMAT_NAME, sniff, read_gadget,
                 "GADGET-2/3/4, GIZMO (STARFORGE) and AREPO HDF5 snapshot", index=index,
-                exclusive=True, container="hdf5"))
+                exclusive=True, container="hdf5", columns=COLUMNS))

@@ -355,6 +355,13 @@ class _Loader:
         return m * U.mass
 
 
+#: Our columns per kind (`registry.absent_columns`): required (the reader
+#: refuses a dump without them; ``vel`` too in full dumps) and optional.
+COLUMNS = {"gas": (("pos", "mass", "h"), ("id", "vel", "u", "rho", "poten", "dt",
+                                          "divv")),
+           "sinks": (("pos", "mass"), ("vel", "r_acc", "spin", "t_form", "h_soft",
+                                       "mass_accreted", "t_last"))}
+
 register(Format(FORMAT_NAME, sniff, read_phantom,
                 "Phantom native binary dump (tagged Fortran, full or small)",
-                exclusive=True, container="binary"))
+                exclusive=True, container="binary", columns=COLUMNS))

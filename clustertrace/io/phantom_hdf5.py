@@ -122,6 +122,10 @@ def read_phantom_hdf5(path, *, units=None) -> Snapshot:
         if xyz is None:
             raise SnapshotError(path, "/particles/xyz", "particle positions (N, 3); missing")
         n = xyz.shape[0]
+        full = _full_dump(fileident)
+        if n:
+            _require(path, pg, "/particles", ("h",) + (("vxyz",) if full else ()),
+                     "gas (smoothing lengths; velocities in full dumps)")
         if nparttot is not None and int(np.asarray(nparttot)) != n:
             raise SnapshotError(path, "/particles/xyz",
                                 f"{int(np.asarray(nparttot))} rows (header nparttot); "
@@ -170,6 +174,9 @@ def read_phantom_hdf5(path, *, units=None) -> Snapshot:
                 raise SnapshotError(path, "/sinks/xyz", "sink positions; missing "
                                     f"(present: {list(sg)})")
             ns = sx.shape[0]
+            if ns:
+                _require(path, sg, "/sinks", ("m",) + (("vxyz",) if full else ()),
+                         "sinks (masses; velocities in full dumps)")
             used = set()
             for name, (ds, dim) in _SINKS.items():
                 d = _dset(sg, ds)
@@ -209,6 +216,23 @@ def read_phantom_hdf5(path, *, units=None) -> Snapshot:
     sinks = ParticleSet("sinks", ns, list(splan), loader=_Loader(ctx, splan), source=path)
     return Snapshot(time, gas, sinks, units=U.describe(), meta=meta, path=path,
                     format=FORMAT_NAME)
+
+
+def _full_dump(fileident):
+    """False only when the file identifier says small dump (``ST:...`` or
+    ``smalldump``): velocities are then not written."""
+    if not isinstance(fileident, str):
+        return True
+    return not (fileident.startswith("ST") or fileident.lower().startswith("small"))
+
+
+def _require(path, grp, where, names, what):
+    missing = [n for n in names if _dset(grp, n) is None]
+    if missing:
+        raise SnapshotError(path, f"{where}/{missing[0]}", f"the datasets "
+                            f"{', '.join(names)} of {what}; missing "
+                            f"{', '.join(missing)} (present: {', '.join(grp) or 'none'};"
+                            " a damaged name?)")
 
 
 @guarded_loader
@@ -276,6 +300,13 @@ class _Loader:
         return m * c["U"].mass
 
 
+#: Our columns per kind (`registry.absent_columns`): required (``vel`` too
+#: in full dumps) and optional.
+COLUMNS = {"gas": (("pos", "mass", "h"), ("id", "vel", "u", "rho", "poten", "dt",
+                                          "divv", "alpha", "temperature")),
+           "sinks": (("pos", "mass"), ("vel", "r_acc", "h_soft", "mass_accreted", "spin",
+                                       "t_last", "t_form"))}
+
 register(Format(FORMAT_NAME, sniff, read_phantom_hdf5,
                 "Phantom HDF5 snapshot (/header, /particles, /sinks)",
-                exclusive=True, container="hdf5"))
+                exclusive=True, container="hdf5", columns=COLUMNS))

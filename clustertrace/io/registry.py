@@ -44,7 +44,10 @@ class Format:
     ``index(path, **kw)`` (optional) returns a `~clustertrace.core.snapshot.SeriesEntry`
     or None and must never raise; ``exclusive``: see the module docstring;
     ``container``: "hdf5" or "binary" (Fortran records), the kind of file
-    the format is (used to explain a file that no sniffer accepts).
+    the format is (used to explain a file that no sniffer accepts);
+    ``columns``: our columns the reader gives, per particle kind, as
+    ``{"gas": (required, optional), "sinks": (required, optional)}`` (see
+    `absent_columns`).
     """
 
     name: str
@@ -56,6 +59,8 @@ class Format:
     #: "hdf5" or "binary": which files the reader could be meant for, so that
     #: a file no sniffer accepts is explained by the readers of its kind
     container: str = ""
+    #: kind -> (required columns, optional columns), in our column names
+    columns: dict | None = None
 
 
 _FORMATS: dict[str, Format] = {}
@@ -105,6 +110,37 @@ def claims_first(name) -> bool:
         if fmt.name == name:
             return True
     return False
+
+
+def absent_columns(snap) -> dict:
+    """The columns of its format that a snapshot lacks, per particle kind.
+
+    Parameters
+    ----------
+    snap : Snapshot
+        Opened by a registered reader (``snap.format``).
+
+    Returns
+    -------
+    dict
+        ``{kind: (required, optional)}``: the format's required and optional
+        columns (`Format.columns`) absent from ``snap``, for each kind that
+        has particles; ``{}`` for a format without a declaration.  The
+        readers refuse a file without a required column, except ours, whose
+        required columns (``id``, ``pos``, ``mass``) are those the analysis
+        needs (docs/format.md), checked where they are used.
+    """
+    _load()
+    fmt = _FORMATS.get(snap.format)
+    if fmt is None or not fmt.columns:
+        return {}
+    out = {}
+    for kind, (required, optional) in fmt.columns.items():
+        pset = getattr(snap, kind)
+        if len(pset):
+            out[kind] = ([c for c in required if c not in pset],
+                         [c for c in optional if c not in pset])
+    return out
 
 
 def open_hdf5(path):

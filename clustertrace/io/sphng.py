@@ -186,7 +186,7 @@ def read_sphng(path, *, units=None) -> Snapshot:
         raise SnapshotError(path, "header 'nparttot' / block headers",
                             f"the sum of sub-block 1 lengths ({ntot}) to equal nparttot "
                             f"({int(nparttot)})")
-    for req in ("x", "y", "z", "h"):
+    for req in ("x", "y", "z", "h") + (("vx", "vy", "vz") if L.full else ()):
         if ntot and req not in n1:
             raise SnapshotError(path, f"sub-block 1 array {req!r}",
                                 f"the array; present: {n1.order}")
@@ -339,6 +339,11 @@ class _Loader:
         raise KeyError(name)
 
 
+#: Our columns per kind (`registry.absent_columns`): required (``vel`` too
+#: in full dumps) and optional.
+COLUMNS = {"gas": (("pos", "mass", "h"), ("id", "vel", "rho", "u")),
+           "sinks": (("pos", "mass"), ("id", "vel", "r_acc", "spin"))}
+
 register(Format(FORMAT_NAME, sniff, read_sphng,
                 "sphNG binary dump, untagged (2007-2014) or tagged (2014-)",
-                exclusive=True, container="binary"))
+                exclusive=True, container="binary", columns=COLUMNS))

@@ -225,8 +225,12 @@ def _open_type(f, path, kind, t, base, gamma, user):
                 raise SnapshotError(path, f"{g[hname].name}.attrs['U_L exponent']",
                                     "unit exponents; missing")
             plan["h"] = ("scaled", hname, fac * gamma / 2.0)
-    if kind == "gas" and "mass" not in plan:
-        raise SnapshotError(path, f"/{grp}/Masses", "particle masses; missing")
+    for col, ds in (("pos", "Coordinates"), ("vel", "Velocities"), ("mass", "Masses"),
+                    ("h", "SmoothingLengths")):
+        if col not in plan and (col != "h" or kind == "gas"):
+            raise SnapshotError(path, f"/{grp}/{ds}", f"a required dataset of "
+                                f"{'gas' if kind == 'gas' else 'the sink type'}; missing "
+                                f"(present: {', '.join(g) or 'none'}; a damaged name?)")
     for k in g:
         if k not in used and isinstance(g[k], h5py.Dataset):
             plan["raw_" + k] = ("raw", k)
@@ -251,5 +255,10 @@ class _Loader:
         return arr
 
 
+#: Our columns per kind (`registry.absent_columns`): required (the reader
+#: refuses a particle type without them) and optional.
+COLUMNS = {"gas": (("pos", "vel", "mass", "h"), ("id", "rho", "u", "poten")),
+           "sinks": (("pos", "vel", "mass"), ("id", "h", "t_form"))}
+
 register(Format(FORMAT_NAME, sniff, read_swift, "SWIFT HDF5 snapshot", exclusive=True,
-                container="hdf5"))
+                container="hdf5", columns=COLUMNS))
