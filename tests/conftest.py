@@ -19,7 +19,7 @@ if os.environ.get("PYTEST_XDIST_WORKER") and "OMP_NUM_THREADS" not in os.environ
 HEAVY_FIRST = ("test_demo.py", "test_reconstruct_solver.py", "test_validation.py",
                "test_pipeline_ch7.py", "test_trace_cli.py", "test_problems.py",
                "test_tracing_identity.py", "test_simulate_resume.py", "test_pipeline.py",
-               "test_tracing.py", "test_associations.py")
+               "test_tracing.py", "test_associations.py", "test_faults.py")
 
 
 def pytest_collection_modifyitems(session, config, items):

@@ -56,3 +56,36 @@ def test_trace_result_file_mode(tmp_path, umask022):
     from clustertrace.tracing import _atomic_write   # the tracer's writer
     _atomic_write(tmp_path / "t.json", lambda f: f.write("{}"), binary=False)
     assert stat.S_IMODE(os.stat(tmp_path / "t.json").st_mode) == 0o644
+
+
+_FULL_DISK = """
+import os, resource, signal, sys
+import numpy as np
+import clustertrace as ct
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+old = sys.argv[1]
+resource.setrlimit(resource.RLIMIT_FSIZE, (200_000, 200_000))
+big = ct.Snapshot(2.0, gas={"pos": np.zeros((20_000, 3)), "mass": np.ones(20_000),
+                            "id": np.arange(20_000)})
+try:
+    ct.write_snapshot(old, big)
+except OSError as exc:
+    print("OSError", exc.errno, exc.filename == old)
+print("alive", sorted(os.listdir(os.path.dirname(old))))
+"""
+
+
+def test_a_write_that_finds_the_disk_full(tmp_path):
+    """The kernel refuses a write (EFBIG past RLIMIT_FSIZE, as ENOSPC on a
+    full disk): `write_snapshot` raises an OSError naming the target, the
+    older file of that name is untouched, no temporary file is left, and the
+    process lives on (HDF5 itself, on a failed write, crashed it)."""
+    import subprocess
+    import sys
+    old = ct.write_snapshot(tmp_path / "s_00001.h5", small())
+    before = open(old, "rb").read()
+    run = subprocess.run([sys.executable, "-c", _FULL_DISK, str(old)], capture_output=True,
+                         text=True, timeout=120)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert run.stdout.splitlines() == ["OSError 27 True", "alive ['s_00001.h5']"]
+    assert open(old, "rb").read() == before and ct.open_snapshot(old).time == 1.0

@@ -21,7 +21,7 @@ import h5py
 import numpy as np
 import pandas as pd
 
-from clustertrace.core.atomic import atomic_path
+from clustertrace.core.atomic import atomic_hdf5, atomic_path
 
 
 def fingerprint_file(path) -> dict:
@@ -67,20 +67,19 @@ def save_table(df: pd.DataFrame, path):
 
     ``df.attrs`` (e.g. ``{"units": {"mass": "Msun"}}``) is kept as JSON.
     """
-    with atomic_path(path, suffix=".h5") as tmp:
-        with h5py.File(tmp, "w") as f:
-            f.attrs["columns"] = json.dumps([str(c) for c in df.columns])
-            f.attrs["attrs_json"] = json.dumps(df.attrs, default=_json_default)
-            for c in df.columns:
-                col = df[c]
-                if col.dtype == object or pd.api.types.is_string_dtype(col.dtype):
-                    f.create_dataset(str(c), data=col.astype(str).to_numpy().astype("S"))
-                    f[str(c)].attrs["kind"] = "str"
-                elif pd.api.types.is_bool_dtype(col.dtype):
-                    f.create_dataset(str(c), data=col.to_numpy(dtype=np.int8))
-                    f[str(c)].attrs["kind"] = "bool"
-                else:
-                    f.create_dataset(str(c), data=col.to_numpy())
+    with atomic_hdf5(path, suffix=".h5") as f:
+        f.attrs["columns"] = json.dumps([str(c) for c in df.columns])
+        f.attrs["attrs_json"] = json.dumps(df.attrs, default=_json_default)
+        for c in df.columns:
+            col = df[c]
+            if col.dtype == object or pd.api.types.is_string_dtype(col.dtype):
+                f.create_dataset(str(c), data=col.astype(str).to_numpy().astype("S"))
+                f[str(c)].attrs["kind"] = "str"
+            elif pd.api.types.is_bool_dtype(col.dtype):
+                f.create_dataset(str(c), data=col.to_numpy(dtype=np.int8))
+                f[str(c)].attrs["kind"] = "bool"
+            else:
+                f.create_dataset(str(c), data=col.to_numpy())
 
 
 def load_table(path) -> pd.DataFrame:

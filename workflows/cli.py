@@ -17,6 +17,7 @@ Sub-commands:
 from __future__ import annotations
 
 import argparse
+import errno
 import os
 import sys
 import time
@@ -154,15 +155,42 @@ def build_parser():
     return p
 
 
+#: errno values of a write that failed for lack of room (disk full, file
+#: size limit, quota): reported in one line, like bad input
+_NO_ROOM = {errno.ENOSPC, errno.EFBIG, errno.EDQUOT}
+
+
 def main(argv=None):
-    """Entry point of the ``clustertrace`` console command."""
+    """Entry point of the ``clustertrace`` console command.
+
+    Bad input (`ClustertraceError`) and a write that finds no room (disk
+    full, ``EFBIG``, quota) print one line and return 2; Ctrl-C prints one
+    line and returns 130.  Results finished before either are kept (written
+    atomically, docs/pipeline.md "Faults"): rerunning ``trace`` resumes.
+    """
     from clustertrace.core.errors import ClustertraceError
     args = build_parser().parse_args(argv)
+    out = getattr(args, "out", None)
+    kept = ""
+    if args.command == "trace":
+        kept = (f"; the stages finished before it are kept in {out}/cache, and the "
+                "same command resumes from them")
+    elif args.command == "simulate":
+        kept = (f"; the snapshots written before it are kept in {out} "
+                "(--resume continues from the last)")
     try:
         return args.func(args)
     except ClustertraceError as exc:
         print(f"clustertrace: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:
+        if exc.errno not in _NO_ROOM:
+            raise
+        print(f"clustertrace: error: cannot write: {exc}{kept}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"clustertrace: interrupted{kept}", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -28,7 +28,7 @@ import pandas as pd
 import astropy.units as u
 
 from ..core import units as cu
-from ..core.atomic import atomic_path
+from ..core.atomic import atomic_hdf5
 from ..core.errors import FormatError, SnapshotError
 from ..core.snapshot import (ACCRETION_COLUMNS, SCHEMAS, EventLog, ParticleSet,
                         SeriesEntry, Snapshot)
@@ -111,26 +111,25 @@ def write_snapshot(path, snapshot: Snapshot, *, events: EventLog | None = None,
     path = os.fspath(path)
     if events is None and snapshot.has_events:
         events = snapshot.events
-    with atomic_path(path) as tmp:
-        with h5py.File(tmp, "w", libver=LIBVER) as f:
-            _set_str(f, "format", FORMAT_NAME)
-            f.attrs["format_version"] = FORMAT_VERSION
-            f.attrs["time"] = snapshot.time
-            _set_str(f, "time_unit", _unit_string(cu.TIME))
-            _set_str(f, "meta_json", json.dumps(snapshot.meta, default=str))
-            for kind in ("gas", "sinks"):
-                pset = getattr(snapshot, kind)
-                grp = f.create_group(kind)
-                grp.attrs["count"] = len(pset)
-                for name in pset.columns:
-                    arr = np.asarray(pset[name])
-                    ds = grp.create_dataset(name, data=arr, compression=compression)
-                    spec = SCHEMAS[kind].get(name)
-                    _set_str(ds, "unit", _unit_string(spec[2] if spec else None))
-            if events is not None:
-                since = events.t_start if events_since is None else events_since
-                f.attrs["events_since"] = float(since)
-                _write_events(f.create_group("events"), events)
+    with atomic_hdf5(path, libver=LIBVER) as f:
+        _set_str(f, "format", FORMAT_NAME)
+        f.attrs["format_version"] = FORMAT_VERSION
+        f.attrs["time"] = snapshot.time
+        _set_str(f, "time_unit", _unit_string(cu.TIME))
+        _set_str(f, "meta_json", json.dumps(snapshot.meta, default=str))
+        for kind in ("gas", "sinks"):
+            pset = getattr(snapshot, kind)
+            grp = f.create_group(kind)
+            grp.attrs["count"] = len(pset)
+            for name in pset.columns:
+                arr = np.asarray(pset[name])
+                ds = grp.create_dataset(name, data=arr, compression=compression)
+                spec = SCHEMAS[kind].get(name)
+                _set_str(ds, "unit", _unit_string(spec[2] if spec else None))
+        if events is not None:
+            since = events.t_start if events_since is None else events_since
+            f.attrs["events_since"] = float(since)
+            _write_events(f.create_group("events"), events)
     return path
 
 
