@@ -103,6 +103,7 @@ UNIT_FREE = {
     "reservoirs.reservoir_state": _TABLES + "; column names",
     "summary.describe_snapshot": "text summary of a snapshot",
     "summary.describe_series": "text summary of a series",
+    "summary.absent_lines": "text: the column names a snapshot lacks",
     "synthetic.SinkSet": _RESULT,
     "synthetic.concat": "concatenates SinkSets",
     "tidal.TidalForces": _RESULT,
