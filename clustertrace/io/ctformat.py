@@ -33,10 +33,16 @@ from ..core.errors import FormatError, SnapshotError
 from ..core.snapshot import (ACCRETION_COLUMNS, SCHEMAS, EventLog, ParticleSet,
                         SeriesEntry, Snapshot)
 from . import hdf5_header as h5h
+from .names import check_names
 from .registry import Format, open_hdf5, register
 
 FORMAT_NAME = "clustertrace"
 FORMAT_VERSION = 1
+
+#: Columns the analysis needs of each kind with particles (docs/format.md);
+#: a file may lack them (ours is also a container for other codes' data,
+#: e.g. sinks without ids), and `clustertrace info` says so.
+NEEDED = ("id", "pos", "mass")
 
 _EVENT_UNITS = {"time": cu.TIME, "pos": cu.LENGTH, "vel": cu.VELOCITY,
                 "mass": cu.MASS}
@@ -107,6 +113,11 @@ def write_snapshot(path, snapshot: Snapshot, *, events: EventLog | None = None,
     -------
     str
         The path written.
+
+    Raises
+    ------
+    OSError
+        A write failed (disk full); the target is untouched.
     """
     path = os.fspath(path)
     if events is None and snapshot.has_events:
@@ -233,6 +244,7 @@ def read_snapshot(path) -> Snapshot:
         if version != FORMAT_VERSION:
             raise FormatError(path, "/.attrs['format_version']",
                               f"{FORMAT_VERSION}, found {version}")
+        h5h.check_storage(path, f)
         time = float(_root_number(path, root, "time")) * _factor(
             path, "/.attrs['time_unit']", _root_str(path, root, "time_unit"), cu.TIME)
         meta = {}
@@ -253,6 +265,7 @@ def read_snapshot(path) -> Snapshot:
                 raise SnapshotError(path, f"/{kind}", "a group of columns; found "
                                     f"{type(grp).__name__}")
             names = list(grp.keys())
+            check_names(path, f"/{kind}", names, SCHEMAS[kind])
             fast = {name: _shape_and_unit(grp, name) for name in names}
             if h5h.has_attr(grp.id, "count"):
                 try:
@@ -359,7 +372,7 @@ class _Loader:
 
     def __call__(self, name):
         with h5py.File(self.path, "r") as f:
-            arr = f[self.kind][name][...]
+            arr = h5h.read_all(self.path, f[self.kind][name])
         fac = self.factors.get(name, 1.0)
         if fac != 1.0:
             arr = arr * fac
@@ -390,32 +403,32 @@ class _EventReader:
             cols = {}
             for name in ("time", "pos", "vel", "mass"):
                 ds = a[name]
-                cols[name] = ds[...] * _factor(path, f"/events/accretion/{name}",
-                                               _event_unit(path, ds, f"accretion/{name}"),
-                                               _EVENT_UNITS[name])
+                cols[name] = h5h.read_all(path, ds) * _factor(
+                    path, f"/events/accretion/{name}",
+                    _event_unit(path, ds, f"accretion/{name}"), _EVENT_UNITS[name])
             n = len(a["gas_id"])
             for name, arr in cols.items():
                 if arr.shape[0] != n:
                     raise SnapshotError(path, f"/events/accretion/{name}",
                                         f"{n} rows, found {arr.shape[0]}")
             acc = pd.DataFrame({
-                "gas_id": a["gas_id"][...].astype(np.int64),
-                "sink_id": a["sink_id"][...].astype(np.int64),
+                "gas_id": h5h.read_all(path, a["gas_id"]).astype(np.int64),
+                "sink_id": h5h.read_all(path, a["sink_id"]).astype(np.int64),
                 "time": cols["time"],
                 "x": cols["pos"][:, 0], "y": cols["pos"][:, 1], "z": cols["pos"][:, 2],
                 "vx": cols["vel"][:, 0], "vy": cols["vel"][:, 1],
                 "vz": cols["vel"][:, 2], "mass": cols["mass"]})[ACCRETION_COLUMNS]
             c = g["sink_creation"]
-            sid = c["sink_id"][...].astype(np.int64)
-            off = c["member_offsets"][...].astype(np.int64)
-            mids = c["member_ids"][...].astype(np.int64)
-            proto = c["protosink_id"][...].astype(np.int64)
+            sid = h5h.read_all(path, c["sink_id"]).astype(np.int64)
+            off = h5h.read_all(path, c["member_offsets"]).astype(np.int64)
+            mids = h5h.read_all(path, c["member_ids"]).astype(np.int64)
+            proto = h5h.read_all(path, c["protosink_id"]).astype(np.int64)
             if len(off) != len(sid) + 1 or off[0] != 0 or off[-1] != len(mids) \
                     or np.any(np.diff(off) < 0):
                 raise SnapshotError(path, "/events/sink_creation/member_offsets",
                                     f"{len(sid) + 1} non-decreasing offsets from 0 to"
                                     f" {len(mids)}")
-            ctime = c["time"][...] * _factor(path, "/events/sink_creation/time",
+            ctime = h5h.read_all(path, c["time"]) * _factor(path, "/events/sink_creation/time",
                                              _event_unit(path, c["time"],
                                                          "sink_creation/time"), cu.TIME)
         counts = np.diff(off)
@@ -468,11 +481,10 @@ def _check_protosinks(path, sid, off, mids, proto):
     return proto
 
 
-#: Columns per kind (`registry.absent_columns`): required = what the analysis
-#: needs (docs/format.md; not checked at open), optional = the other
-#: columns of the spec.
-COLUMNS = {"gas": (("id", "pos", "mass"), ("vel", "h", "u", "rho")),
-           "sinks": (("id", "pos", "mass"), ("vel", "t_form", "r_acc", "r_in", "spin"))}
+#: Columns per kind (`registry.absent_columns`): the ones the analysis
+#: needs (`NEEDED`, not checked at open) and the optional ones of the spec.
+COLUMNS = {"gas": (NEEDED, ("vel", "h", "u", "rho")),
+           "sinks": (NEEDED, ("vel", "t_form", "r_acc", "r_in", "spin"))}
 
 register(Format(FORMAT_NAME, sniff, lambda path, **kw: read_snapshot(path),
                 "clustertrace HDF5 snapshot (docs/format.md)", index=index,

@@ -54,9 +54,10 @@ import numpy as np
 from ..core.errors import FormatError, SnapshotError
 from ..core.snapshot import ParticleSet, SeriesEntry, Snapshot
 from .fortran import CGSUnits
-from .hdf5_header import guarded, guarded_loader, starts_like_hdf5
+from .hdf5_header import check_types, guarded, guarded_loader, starts_like_hdf5
 from . import hdf5_header as h5h
 from .registry import Format, open_hdf5, register
+from .names import check_names
 
 FORMAT_NAME = "gadget-hdf5"
 
@@ -69,6 +70,12 @@ _SINK = {"pos": ("Coordinates", "length"), "vel": ("Velocities", "velocity"),
          "r_search": ("BH_AccretionLength", "length"),
          "spin_specific": ("BH_Specific_AngMom", "specific_angmom"),
          "poten": ("Potential", "energy_per_mass")}
+
+#: Dataset names the reader maps (a name one bit away from one of them, or
+#: not printable, is damage: `names.check_names`)
+KNOWN_NAMES = ({ds for ds, _ in _GAS.values()} | {ds for ds, _ in _SINK.values()}
+               | {"Masses", "ParticleIDs", "ParticleChildIDsNumber", "SmoothingLength",
+                  "ProtoStellarAge", "StellarFormationTime"})
 
 
 def _attr(obj, name, default=None):
@@ -348,10 +355,11 @@ def _header_dict(hd):
 
 def _dataset_shapes(g, path):
     """Name -> shape (None for an empty dataspace) of the datasets among the
-    members of group ``g``, opening each member once.  A member that cannot
+    members of group ``g``, opening each member once (their datatypes must be
+    plain numbers: `hdf5_header.check_types`).  A member that cannot
     be opened is an error naming it (it might be a column: never dropped
     silently); a member that is a group is not a column and is passed over."""
-    out = {}
+    out, types = {}, []
     for k in g:
         try:
             oid = h5o.open(g.id, k.encode("utf-8", "surrogateescape"))
@@ -360,6 +368,8 @@ def _dataset_shapes(g, path):
                                 f"object cannot be opened ({exc})") from exc
         if isinstance(oid, h5d.DatasetID):
             out[k] = oid.shape
+            types.append((k, oid.get_type()))
+    check_types(path, g.name, types)
     return out
 
 
@@ -380,6 +390,8 @@ def _open_type(files, U, kind, t, mtab, meta, opened=None):
             if p == files[0]:
                 declared_total = (_count(hd, "NumPart_Total", t)
                                   + (_count(hd, "NumPart_Total_HighWord", t) << 32))
+            h5h.check_members(p, f)
+            h5h.check_storage(p, f)
             g = f.get(grp)
             if not isinstance(g, h5py.Group):
                 counts.append(0)
@@ -389,6 +401,7 @@ def _open_type(files, U, kind, t, mtab, meta, opened=None):
                         f"{p}: header counts {n_here} particles of type {t} but there is "
                         f"no /{grp} group (removed from the file); read as 0")
                 continue
+            check_names(p, f"/{grp}", list(g), KNOWN_NAMES)
             shapes = _dataset_shapes(g, p)
             ds_names = list(shapes)
             for req in REQUIRED:
@@ -460,7 +473,7 @@ class _Loader:
         parts = []
         for p in self.c["files"]:
             with h5py.File(p, "r") as f:
-                parts.append(f[self.c["group"]][name][...])
+                parts.append(h5h.read_all(p, f[self.c["group"]][name]))
         return np.concatenate(parts) if len(parts) > 1 else parts[0]
 
     def _has(self, name):

@@ -24,12 +24,13 @@ it (``float(...)``, ``int(...)``).
 from __future__ import annotations
 
 import functools
+import itertools
 import os
 from contextlib import contextmanager
 
 import numpy as np
 import h5py
-from h5py import h5a, h5f, h5g, h5s, h5t
+from h5py import h5a, h5d, h5f, h5g, h5o, h5s, h5t
 
 from ..core.errors import SnapshotError
 
@@ -73,6 +74,206 @@ def guarded_loader(cls):
             return call(self, name)
     cls.__call__ = __call__
     return cls
+
+
+def check_members(path, grp):
+    """Raise `SnapshotError` for a member of ``grp`` that is linked but cannot
+    be opened (a damaged object header).
+
+    h5py's ``name in group`` and ``group.get(name)`` answer False and None
+    for such a member, so a reader asking for a column or a particle group
+    would pass it over as absent: a silently dropped column.  A member that
+    opens as a named datatype (a flipped bit in the object header's type)
+    is refused too: readers take only groups and datasets.
+
+    Parameters
+    ----------
+    path : str
+        The file (for the message).
+    grp : h5py.Group
+        The group whose links are checked (each object opened once).
+    """
+    for k in grp:
+        where = f"{grp.name.rstrip('/')}/{k}"
+        try:
+            oid = h5o.open(grp.id, k.encode("utf-8", "surrogateescape"))
+        except (KeyError, RuntimeError, OSError, ValueError) as exc:
+            raise SnapshotError(path, where, "a readable group or dataset; the object is "
+                                f"linked but cannot be opened ({exc})") from exc
+        if isinstance(oid, h5t.TypeID):
+            raise SnapshotError(path, where, "a group or dataset; found a named datatype "
+                                "(no snapshot writer stores one: a damaged object header?)")
+
+
+def check_storage(path, f):
+    """Raise `SnapshotError` for a dataset of ``f`` whose stored data HDF5
+    would not read in full.
+
+    A flipped bit in a chunk index or a data address is not an error to
+    HDF5: a chunk it cannot find reads as the fill value (zeros), a moved
+    address reads other bytes.  No snapshot writer leaves a chunk of a
+    non-empty dataset unwritten or stores two datasets in the same bytes, so
+    each non-empty dataset must have all its chunks (chunked) or an address
+    (contiguous), and the contiguous ones must lie inside the file without
+    overlapping one another.
+
+    Parameters
+    ----------
+    path : str
+        The file (for the message and its size).
+    f : h5py.File
+        The open file; every dataset is visited once (no data are read).
+    """
+    size = os.path.getsize(path)
+    spans = []
+
+    def visit(name, obj):
+        if not isinstance(obj, h5py.Dataset) or not obj.shape or 0 in obj.shape:
+            return
+        dsid = obj.id
+        layout = dsid.get_create_plist().get_layout()
+        if layout == h5d.CHUNKED:
+            want = int(np.prod([-(-n // c) for n, c in zip(obj.shape, obj.chunks)]))
+            have = dsid.get_num_chunks()
+            if have != want:
+                raise SnapshotError(path, f"/{name}", f"{want} stored chunks (the whole "
+                                    f"dataset); the chunk index finds {have} (a damaged "
+                                    "index: the rest would read as zeros)")
+        elif layout == h5d.CONTIGUOUS:
+            try:
+                off, nbytes = dsid.get_offset(), dsid.get_storage_size()
+            except (RuntimeError, OSError, ValueError) as exc:
+                raise SnapshotError(path, f"/{name}", "a dataset whose data address can be "
+                                    f"read; {exc}") from exc
+            if off is None or off + nbytes > size:
+                raise SnapshotError(path, f"/{name}", f"its {nbytes} bytes of data inside "
+                                    f"the file ({size} bytes); the data address is "
+                                    f"{off} (a damaged address?)")
+            spans.append((off, off + nbytes, name))
+
+    f.visititems(visit)
+    spans.sort()
+    for (a0, a1, na), (b0, b1, nb) in zip(spans, spans[1:]):
+        if b0 < a1:
+            raise SnapshotError(path, f"/{nb}", f"data of its own; its bytes {b0}-{b1} "
+                                f"overlap those of /{na} ({a0}-{a1}: a damaged address?)")
+
+
+def read_all(path, ds):
+    """All of dataset ``ds``, checked against chunks HDF5 cannot find.
+
+    A flipped bit in a chunk's key in a version-1 B-tree (no checksum)
+    leaves the chunk counted by the index (`check_storage` passes) but not
+    found by the read, which then returns the fill value for its elements
+    without an error.  So a chunk that reads as nothing but the fill value
+    is looked up once more (``read_direct_chunk``, the read path's lookup):
+    if it is indexed but not found, the file is damaged.  Real data rarely
+    fill a whole chunk with the fill value, and for chunks of whole rows a
+    chunk whose first row differs from it is passed at once, so the check
+    costs about one comparison per chunk (measured on a (1e6, 3) float64
+    dataset in 1,000 chunks, and gzip-compressed in 384: within the
+    run-to-run spread of about 10 % of the plain read).
+
+    Parameters
+    ----------
+    path : str
+        The file (for the message).
+    ds : h5py.Dataset
+
+    Returns
+    -------
+    numpy.ndarray
+        ``ds[...]``.
+    """
+    arr = ds[...]
+    if ds.chunks is None or not arr.size:
+        return arr
+    fill = ds.fillvalue
+    chunks = ds.chunks
+    if tuple(chunks[1:]) == tuple(ds.shape[1:]):
+        # chunks of whole rows (the usual layout): a chunk whose first row
+        # holds a value other than the fill value is fine; only the others
+        # are looked at whole
+        starts = np.arange(0, len(arr), chunks[0])
+        first = (arr[starts] != fill).reshape(len(starts), -1).any(axis=1)
+        suspects = [(int(a),) + (0,) * (arr.ndim - 1) for a in starts[~first]
+                    if not np.any(arr[a:a + chunks[0]] != fill)]
+    else:
+        suspects = []
+        for start in itertools.product(*[range(0, n, c) for n, c in zip(ds.shape, chunks)]):
+            sl = tuple(slice(a, a + c) for a, c in zip(start, chunks))
+            if not np.any(arr[sl] != fill):
+                suspects.append(start)
+    for start in suspects:
+        try:
+            ds.id.read_direct_chunk(start)
+        except (RuntimeError, OSError, ValueError, KeyError) as exc:
+            raise SnapshotError(path, ds.name, f"the stored chunk at {start}; the chunk "
+                                "index lists it but HDF5 cannot find it, so it would read "
+                                f"as the fill value {fill!r} (a damaged B-tree key?): "
+                                f"{exc}") from exc
+    return arr
+
+
+# -------------------------------------------------------------------------
+# datatypes of the columns
+# -------------------------------------------------------------------------
+#: (sign position, exponent position, exponent size, mantissa position,
+#: mantissa size, exponent bias) of the IEEE binary16/32/64 types, by size
+_IEEE = {2: (15, 10, 5, 0, 10, 15), 4: (31, 23, 8, 0, 23, 127),
+         8: (63, 52, 11, 0, 52, 1023)}
+
+
+def nonstandard_type(tid):
+    """Why a numeric datatype is not a plain IEEE float or integer, or None.
+
+    HDF5 converts any float layout a datatype message describes, so a
+    flipped bit in one (the exponent's position, the mantissa's size) gives
+    other numbers without an error; no code writes such types.  Strings,
+    compounds and other classes: None.
+
+    Parameters
+    ----------
+    tid : h5py TypeID
+        E.g. ``dataset.id.get_type()``.
+    """
+    cls = tid.get_class()
+    size = tid.get_size()
+    if cls == h5t.FLOAT:
+        if size not in _IEEE:
+            return f"an IEEE float of 2, 4 or 8 bytes; found a {size}-byte float"
+        layout = tuple(tid.get_fields()) + (tid.get_ebias(),)
+        if (layout != _IEEE[size] or tid.get_precision() != 8 * size
+                or tid.get_offset() != 0 or tid.get_norm() != h5t.NORM_IMPLIED):
+            return (f"an IEEE {8 * size}-bit float; the datatype describes another bit "
+                    f"layout (sign, exponent, mantissa, bias {layout}: a damaged "
+                    "datatype message?)")
+    elif cls == h5t.INTEGER:
+        if size not in (1, 2, 4, 8) or tid.get_precision() != 8 * size \
+                or tid.get_offset() != 0:
+            return (f"a plain integer type; found {size} bytes with "
+                    f"{tid.get_precision()} bits at offset {tid.get_offset()} (a damaged "
+                    "datatype message?)")
+    return None
+
+
+def check_types(path, where, items):
+    """Raise `SnapshotError` unless every ``(name, TypeID)`` of ``items`` (the
+    datasets of one group) is a plain numeric type (`nonstandard_type`), all
+    of one byte order (a flipped byte-order bit turns one column into other
+    numbers, silently)."""
+    orders = {}
+    for name, tid in items:
+        why = nonstandard_type(tid)
+        if why is not None:
+            raise SnapshotError(path, f"{where}/{name}", why)
+        if tid.get_class() in (h5t.FLOAT, h5t.INTEGER) and tid.get_size() > 1:
+            orders.setdefault(tid.get_order(), []).append(name)
+    if len(orders) > 1:
+        odd = min(orders.values(), key=len)
+        raise SnapshotError(path, f"{where}/{odd[0]}", "the byte order of the other "
+                            "columns of the group; it has the other one (a damaged "
+                            "datatype message?)")
 
 
 # -------------------------------------------------------------------------

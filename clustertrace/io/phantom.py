@@ -40,6 +40,7 @@ import numpy as np
 from ..core.errors import FormatError, SnapshotError
 from ..core.snapshot import ParticleSet, Snapshot
 from .fortran import CGSUnits, RecordFile, parse_dump, peek_dump
+from .names import check_names
 from .registry import Format, register
 
 FORMAT_NAME = "phantom"
@@ -50,6 +51,14 @@ _GAS_DIMS = {"poten": "energy_per_mass", "dt": "time", "divv": "rate",
              "alpha": "", "temperature": "", "apr_level": ""}
 _SINK_DIMS = {"h_soft": ("hsoft", "length"), "mass_accreted": ("maccreted", "mass"),
               "t_last": ("tlast", "time"), "t_form": ("tbirth", "time")}
+
+#: Tags the reader maps (a tag one bit away from one of them, or not
+#: printable, is damage: `names.check_names`)
+GAS_TAGS = {"iorig", "x", "y", "z", "vx", "vy", "vz", "h", "u", "itype"} | set(_GAS_DIMS)
+SINK_TAGS = ({"x", "y", "z", "vx", "vy", "vz", "m", "h", "spinx", "spiny", "spinz"}
+             | {t for t, _ in _SINK_DIMS.values()})
+HEADER_TAGS = {"time", "hfact", "massoftype", "nparttot", "nptmass", "udist", "umass",
+               "utime"}
 
 
 def sniff(path) -> bool:
@@ -116,6 +125,7 @@ def read_phantom(path, *, units=None) -> Snapshot:
                           f"prefix); found {L.fileident[:2]!r}: untagged Phantom dumps "
                           "(before 2017) are not supported")
     hdr = L.header
+    check_names(path, "header tags", list(hdr), HEADER_TAGS)
     U = _units(path, L, units)
     time = float(_hval(path, hdr, "time", "the simulation time")) * U.time
 
@@ -129,6 +139,7 @@ def read_phantom(path, *, units=None) -> Snapshot:
                                 f"the sum of sub-block 1 lengths over {L.nblocks} MPI "
                                 f"block(s) ({n_gas}) to equal nparttot ({ntot})")
     tags = L.tags(1)
+    check_names(path, "gas (block 1) array tags", tags, GAS_TAGS)
     if n_gas:
         _require(path, "gas (block 1)", tags, GAS_REQUIRED + (VEL_TAGS if L.full else ()))
     gas_plan = _gas_plan(path, L, tags, hdr)
@@ -145,6 +156,7 @@ def read_phantom(path, *, units=None) -> Snapshot:
             raise SnapshotError(path, "header 'nptmass' / block headers",
                                 f"{npt} sinks (nptmass); the sink sub-blocks hold {n_sink}")
     stags = L.tags(2)
+    check_names(path, "sinks (block 2) array tags", stags, SINK_TAGS)
     if n_sink:
         _require(path, "sinks (block 2)", stags, SINK_REQUIRED + (VEL_TAGS if L.full else ()))
     sink_plan = _sink_plan(stags)

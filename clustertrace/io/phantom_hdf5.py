@@ -24,7 +24,8 @@ import numpy as np
 from ..core.errors import FormatError, SnapshotError
 from ..core.snapshot import ParticleSet, Snapshot
 from .fortran import CGSUnits
-from .hdf5_header import guarded, guarded_loader, starts_like_hdf5
+from .hdf5_header import check_members, check_storage, check_types, read_all, guarded, guarded_loader, starts_like_hdf5
+from .names import check_names
 from .registry import Format, open_hdf5, register
 
 FORMAT_NAME = "phantom-hdf5"
@@ -37,6 +38,13 @@ _SINKS = {"pos": ("xyz", "length"), "vel": ("vxyz", "velocity"), "mass": ("m", "
           "r_acc": ("h", "length"), "h_soft": ("hsoft", "length"),
           "mass_accreted": ("maccreted", "mass"), "spin": ("spinxyz", "angmom"),
           "t_last": ("tlast", "time"), "t_form": ("tbirth", "time")}
+
+#: Names the reader maps (a name one bit away from one of them, or not
+#: printable, is damage: `names.check_names`)
+GAS_NAMES = {ds for ds, _ in _GAS.values()} | {"h", "itype", "iorig", "iorig_i8", "rho",
+                                                "density"}
+HEADER_NAMES = {"udist", "umass", "utime", "time", "ntypes", "massoftype", "hfact",
+                "nparttot", "nptmass", "fileident"}
 
 
 def sniff(path) -> bool:
@@ -90,10 +98,17 @@ def read_phantom_hdf5(path, *, units=None) -> Snapshot:
     path = os.fspath(path)
     f = open_hdf5(path)
     with f:
+        check_members(path, f)
+        check_storage(path, f)
         for g in ("header", "particles"):
             if g not in f or not isinstance(f[g], h5py.Group):
                 raise FormatError(path, f"/{g}", "the group of a Phantom HDF5 file; missing")
         hd, pg = f["header"], f["particles"]
+        check_names(path, "/header", list(hd), HEADER_NAMES)
+        check_names(path, "/particles", list(pg), GAS_NAMES)
+        check_members(path, hd)
+        check_members(path, pg)
+        check_types(path, "/particles", _types(pg))
         if units is not None:
             U = CGSUnits.from_user(units, path)
         else:
@@ -169,6 +184,9 @@ def read_phantom_hdf5(path, *, units=None) -> Snapshot:
         splan, ns = {}, 0
         sg = f["sinks"] if "sinks" in f and isinstance(f["sinks"], h5py.Group) else None
         if sg is not None and len(sg):
+            check_names(path, "/sinks", list(sg), {ds for ds, _ in _SINKS.values()})
+            check_members(path, sg)
+            check_types(path, "/sinks", _types(sg))
             sx = _dset(sg, "xyz")
             if sx is None:
                 raise SnapshotError(path, "/sinks/xyz", "sink positions; missing "
@@ -218,6 +236,11 @@ def read_phantom_hdf5(path, *, units=None) -> Snapshot:
                     format=FORMAT_NAME)
 
 
+def _types(grp):
+    """(name, datatype) of the datasets of ``grp``."""
+    return [(k, grp[k].id.get_type()) for k in grp if isinstance(grp[k], h5py.Dataset)]
+
+
 def _full_dump(fileident):
     """False only when the file identifier says small dump (``ST:...`` or
     ``smalldump``): velocities are then not written."""
@@ -246,20 +269,21 @@ class _Loader:
         ds = _dset(f["particles"], name)
         if ds is None:
             raise SnapshotError(self.ctx["path"], f"/particles/{name}", "the dataset; missing")
-        return ds[...]
+        return read_all(self.ctx["path"], ds)
 
     def __call__(self, name):
         c = self.ctx
         U = c["U"]
         spec = self.plan[name]
-        with h5py.File(c["path"], "r") as f:
+        path = c["path"]
+        with h5py.File(path, "r") as f:
             op = spec[0]
             if op == "scaled":
-                return f[spec[1]][...].astype(np.float64) * U.factor(spec[2])
+                return read_all(path, f[spec[1]]).astype(np.float64) * U.factor(spec[2])
             if op == "raw":
-                return f[spec[1]][...]
+                return read_all(path, f[spec[1]])
             if op == "id":
-                return f[spec[1]][...].astype(np.int64)
+                return read_all(path, f[spec[1]]).astype(np.int64)
             if op == "h":
                 return np.abs(self._read(f, "h").astype(np.float64)) * U.length
             if op == "accreted":
@@ -267,7 +291,7 @@ class _Loader:
             if op == "dead":
                 return self._read(f, "h") == 0
             if op == "merged":
-                return f["sinks"]["m"][...] < 0
+                return read_all(path, f["sinks"]["m"]) < 0
             if op == "itype":
                 return np.abs(self._read(f, "itype").astype(np.int64))
             m = self._mass(f)

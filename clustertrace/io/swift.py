@@ -35,8 +35,10 @@ from ..core.errors import FormatError, SnapshotError
 from ..core.snapshot import ParticleSet, Snapshot
 from .fortran import CGSUnits
 from .gadget import is_swift
-from .hdf5_header import guarded, guarded_loader, starts_like_hdf5
+from .hdf5_header import (check_members, check_storage, check_types, guarded,
+                          guarded_loader, read_all, starts_like_hdf5)
 from .registry import Format, open_hdf5, register
+from .names import check_names
 
 FORMAT_NAME = "swift"
 
@@ -54,6 +56,11 @@ _ALIASES = {"Densities": ("Density",), "InternalEnergies": ("InternalEnergy",),
             "SmoothingLengths": ("SmoothingLength",), "Potentials": ("Potential",)}
 _SINK = {"pos": "Coordinates", "vel": "Velocities", "mass": "Masses",
          "id": "ParticleIDs", "t_form": "BirthTimes"}
+
+#: Dataset names the reader maps (a name one bit away from one of them, or
+#: not printable, is damage: `names.check_names`)
+KNOWN_NAMES = (set(_GAS.values()) | set(_SINK.values()) | {"SmoothingLengths"}
+               | {a for al in _ALIASES.values() for a in al})
 
 
 def sniff(path) -> bool:
@@ -107,6 +114,8 @@ def read_swift(path, *, units=None, sink_type=3, kernel_gamma=None) -> Snapshot:
     with f:
         if not is_swift(f):
             raise FormatError(path, "/Header.attrs['Code']", "SWIFT; not a SWIFT file")
+        check_members(path, f)
+        check_storage(path, f)
         hd = f["Header"]
         if units is not None:
             U = CGSUnits.from_user(units, path)
@@ -186,6 +195,10 @@ def _open_type(f, path, kind, t, base, gamma, user):
             raise SnapshotError(path, f"/{grp}", f"{n_decl} particles "
                                 "(Header NumPart_ThisFile); the group is missing")
         return ParticleSet(kind, 0, source=path)
+    check_names(path, f"/{grp}", list(g), KNOWN_NAMES)
+    check_members(path, g)
+    check_types(path, f"/{grp}", [(k, g[k].id.get_type()) for k in g
+                                  if isinstance(g[k], h5py.Dataset)])
     if "Coordinates" not in g:
         raise SnapshotError(path, f"/{grp}/Coordinates", "particle positions; missing")
     n = g["Coordinates"].shape[0]
@@ -247,7 +260,7 @@ class _Loader:
     def __call__(self, name):
         op, ds, *rest = self.plan[name]
         with h5py.File(self.path, "r") as f:
-            arr = f[self.group][ds][...]
+            arr = read_all(self.path, f[self.group][ds])
         if op == "scaled":
             return arr.astype(np.float64) * rest[0]
         if op == "id":
