@@ -101,6 +101,10 @@ def test_compare_a_run_with_its_own_half_cadence(tmp_path, capsys):
         assert a[key] == pytest.approx(b[key], rel=1e-9), key
     assert a["n_sinks_end"] == 49 and a["largest_cluster_sinks"] == 37
     assert a["major_mergers"] == b["major_mergers"] == 1 and a["clusters_traced"] == 2
+    # both traced at the coarser cadence (the same snapshots): the same events
+    assert (a["trace_step"], b["trace_step"]) == (2, 1)
+    for key in ("clusters_traced", "mergers", "first_merger"):
+        assert a[key] == b[key], key
     assert b["t_first_before"] <= a["t_first_before"] < a["t_first_after"] <= b["t_first_after"]
     mf = read_ecsv(out / "mass_function.ecsv")
     assert mf["every"].sum() == mf["half"].sum() == 49
@@ -109,3 +113,14 @@ def test_compare_a_run_with_its_own_half_cadence(tmp_path, capsys):
     assert prov["t_ff_myr"] == 0.962 and set(prov["runs"]) == {"every", "half"}
     assert main(["compare", PHANTOM, "--out", str(out)]) == 2
     assert "at least two runs" in capsys.readouterr().err
+
+
+def test_trace_steps_give_one_cadence():
+    from workflows.compare_cmd import trace_steps
+    t = np.arange(0, 2.0001, 0.025)
+    assert trace_steps([t, t[::2], t[::4]]) == [4, 2, 1]
+    assert trace_steps([t, t]) == [1, 1]
+    # a first dump far from the rest (Phantom's dump 0 before 34..80) does
+    # not set the cadence: the median spacing does
+    assert trace_steps([np.r_[0.0, t[34::2]], t]) == [1, 2]
+    assert trace_steps([np.array([1.0]), t]) == [1, 1]

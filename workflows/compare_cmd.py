@@ -9,7 +9,8 @@ rest on (docs/validation-phantom.md): the number of sinks and the mass in
 them against time (`clustertrace.sink_growth`; from Phantom's ``.sink``
 files next to the dumps as well, at their higher cadence), the first sink's
 time, the final sink mass function, and the clusters the tracer finds
-(`clustertrace.tracing.trace`, one Φ_bg for all runs).  It writes, each
+(`clustertrace.tracing.trace`, one Φ_bg for all runs, and one cadence: each
+run is traced at the coarsest run's snapshot spacing, `trace_steps`).  It writes, each
 atomically:
 
 * ``DIR/summary.ecsv``: one row per run (the numbers of the closing notes);
@@ -69,7 +70,31 @@ def _sinkfiles(run):
     return sorted(glob.glob(os.path.join(folder, "*.sink")))
 
 
-def measure_run(path, *, phi_bg, label, t_ff=None, at=(1.5, 2.0), progress=None):
+def trace_steps(series_times):
+    """Every how many snapshots each run is traced, for one common cadence.
+
+    The tracer counts a cluster's absence in snapshots (``gap``), so runs
+    written at different cadences are traced at the coarsest one: run k
+    every ``round(dt_max / dt_k)``-th snapshot, counted back from its last
+    (dt: the median spacing of its snapshot times).
+
+    Parameters
+    ----------
+    series_times : sequence of array_like
+        Each run's snapshot times [Myr].
+
+    Returns
+    -------
+    list of int
+    """
+    import numpy as np
+    dts = [float(np.median(np.diff(t))) if len(t) > 1 else 0.0 for t in series_times]
+    coarse = max(dts)
+    return [max(1, int(round(coarse / dt))) if dt > 0 else 1 for dt in dts]
+
+
+def measure_run(path, *, phi_bg, label, t_ff=None, at=(1.5, 2.0), progress=None,
+                trace_step=1):
     """Everything `compare` reports about one run.
 
     Parameters
@@ -86,6 +111,9 @@ def measure_run(path, *, phi_bg, label, t_ff=None, at=(1.5, 2.0), progress=None)
         Times of the tabulated sinks and sink mass (t_ff or Myr).
     progress : callable, optional
         Called with a message at each step.
+    trace_step : int
+        Trace every ``trace_step``-th snapshot, counted back from the last
+        (`trace_steps`); sinks against time use every snapshot.
 
     Returns
     -------
@@ -128,7 +156,9 @@ def measure_run(path, *, phi_bg, label, t_ff=None, at=(1.5, 2.0), progress=None)
                 "m_sink_median": float(np.median(masses)) if len(masses) else np.nan,
                 "m_sink_max": float(masses.max()) if len(masses) else np.nan})
     say(f"{label}: tracing the clusters (phi_bg = {phi_bg:g} cm^2 s^-2)")
-    res = trace([series[k] for k in range(len(series))], phi_bg=phi_bg)
+    picked = list(range(len(series) - 1, -1, -trace_step))[::-1]
+    row["trace_step"] = trace_step
+    res = trace([series[k] for k in picked], phi_bg=phi_bg)
     final = res.labels[-1]
     members = final[final >= 0].value_counts()
     mergers = res.events_of("merger")
@@ -165,10 +195,12 @@ def run(args) -> int:
     say = (lambda msg: None) if args.quiet else (lambda msg: print(f"compare: {msg}",
                                                                     flush=True))
     os.makedirs(args.out, exist_ok=True)
+    from clustertrace.io import open_series
+    steps = trace_steps([open_series(p).times for p in args.runs])
     results = {}
-    for path, label in zip(args.runs, labels):
+    for path, label, step in zip(args.runs, labels, steps):
         r = measure_run(path, phi_bg=args.phi_bg, label=label, t_ff=args.t_ff, at=at,
-                        progress=say)
+                        progress=say, trace_step=step)
         results[label] = r
         write_ecsv(r["growth"], os.path.join(args.out, f"growth_{label}.ecsv"))
         if r["growth_sinkfile"] is not None:
