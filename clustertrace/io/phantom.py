@@ -139,9 +139,9 @@ def read_phantom(path, *, units=None) -> Snapshot:
                                 f"the sum of sub-block 1 lengths over {L.nblocks} MPI "
                                 f"block(s) ({n_gas}) to equal nparttot ({ntot})")
     tags = L.tags(1)
-    check_names(path, "gas (block 1) array tags", tags, GAS_TAGS)
     if n_gas:
         _require(path, "gas (block 1)", tags, GAS_REQUIRED + (VEL_TAGS if L.full else ()))
+    check_names(path, "gas (block 1) array tags", tags, GAS_TAGS)
     gas_plan = _gas_plan(path, L, tags, hdr)
 
     # -- sinks
@@ -156,9 +156,9 @@ def read_phantom(path, *, units=None) -> Snapshot:
             raise SnapshotError(path, "header 'nptmass' / block headers",
                                 f"{npt} sinks (nptmass); the sink sub-blocks hold {n_sink}")
     stags = L.tags(2)
-    check_names(path, "sinks (block 2) array tags", stags, SINK_TAGS)
     if n_sink:
         _require(path, "sinks (block 2)", stags, SINK_REQUIRED + (VEL_TAGS if L.full else ()))
+    check_names(path, "sinks (block 2) array tags", stags, SINK_TAGS)
     sink_plan = _sink_plan(stags)
 
     meta = {"code": "Phantom", "fileident": L.fileident, "full_dump": L.full,
