@@ -19,6 +19,7 @@ from .core.units import MASS, TIME, code_units
 from .sink_identity import merged_mask
 
 __all__ = ["GROWTH_COLUMNS", "growth_from_series", "growth_from_tracks", "first_sink",
+           "time_to_fraction",
            "growth_at", "mass_function"]
 
 #: Columns of a growth table: time [Myr], sinks alive, mass in them [Msun],
@@ -148,6 +149,38 @@ def growth_at(growth, t):
     out.loc[outside, ["n_sinks", "m_sinks", "f_sinks", "t_row"]] = np.nan
     out.attrs = dict(growth.attrs)
     return out
+
+
+def time_to_fraction(growth, fraction):
+    """When the sinks first hold ``fraction`` of the mass [Myr].
+
+    Linear interpolation between the two rows around the crossing (the
+    mass in sinks grows smoothly between samples, unlike their number).
+    Unlike the number of sinks at a given time, this is robust to the
+    chaos of turbulent collapse (docs/validation-phantom.md).
+
+    Parameters
+    ----------
+    growth : pandas.DataFrame
+        A growth table (times [Myr], ``f_sinks``).
+    fraction : float
+        Fraction of the total mass, in (0, 1].
+
+    Returns
+    -------
+    float
+        Time [Myr]; NaN when the run never reaches it.
+    """
+    if not 0.0 < fraction <= 1.0:
+        raise ValueError(f"fraction: expected a value in (0, 1], got {fraction!r}")
+    t = growth["time"].to_numpy(float)
+    f = growth["f_sinks"].to_numpy(float)
+    k = int(np.argmax(f >= fraction)) if np.any(f >= fraction) else -1
+    if k < 0:
+        return float("nan")
+    if k == 0 or f[k] == f[k - 1]:
+        return float(t[k])
+    return float(t[k - 1] + (fraction - f[k - 1]) * (t[k] - t[k - 1]) / (f[k] - f[k - 1]))
 
 
 @code_units(masses=MASS, edges=MASS)

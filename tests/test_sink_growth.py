@@ -124,3 +124,15 @@ def test_trace_steps_give_one_cadence():
     # not set the cadence: the median spacing does
     assert trace_steps([np.r_[0.0, t[34::2]], t]) == [1, 2]
     assert trace_steps([np.array([1.0]), t]) == [1, 1]
+
+
+def test_time_to_fraction_interpolates_the_crossing():
+    from clustertrace.sink_growth import time_to_fraction
+    g = pd.DataFrame({"time": [0.0, 1.0, 2.0, 3.0], "n_sinks": [0, 1, 3, 4],
+                      "m_sinks": [0.0, 10.0, 30.0, 40.0], "f_sinks": [0.0, 0.1, 0.3, 0.4]})
+    assert time_to_fraction(g, 0.2) == pytest.approx(1.5)
+    assert time_to_fraction(g, 0.1) == pytest.approx(1.0)
+    assert time_to_fraction(g, 0.4) == pytest.approx(3.0)
+    assert np.isnan(time_to_fraction(g, 0.5))
+    with pytest.raises(ValueError, match="fraction"):
+        time_to_fraction(g, 0.0)

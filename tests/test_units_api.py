@@ -110,6 +110,8 @@ UNIT_FREE = {
     "tidal.TidalTable": _RESULT,
     "timescales.timescale_table": _TABLES + "; mu in m_H",
     "sink_growth.first_sink": "a growth table (times in code units by construction)",
+    "sink_growth.time_to_fraction": "a growth table and a mass fraction (times in code "
+                                    "units by construction)",
     "tracing.trace_labels": _TABLES + " (per-snapshot label tables); counts and fractions",
     "tracing.TraceResult": _RESULT,
     # the reconstruction and sink identity take snapshots (code units by the

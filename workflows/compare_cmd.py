@@ -27,6 +27,8 @@ import glob
 import os
 import re
 
+#: Mass fractions in sinks whose times ``summary.ecsv`` gives (``t_f0.1``, ...)
+FRACTIONS = (0.1, 0.25, 0.4)
 #: Mass-function bin edges [Msun]: 0.01 to 100 Msun, five bins per dex.
 MF_EDGES = tuple(10.0 ** (k / 5.0 - 2.0) for k in range(21))
 
@@ -125,7 +127,7 @@ def measure_run(path, *, phi_bg, label, t_ff=None, at=(1.5, 2.0), progress=None,
     from clustertrace.io import open_series
     from clustertrace.io.phantom_sinkfile import read_phantom_sinkfile
     from clustertrace.sink_growth import first_sink, growth_at, growth_from_series, \
-        growth_from_tracks
+        growth_from_tracks, time_to_fraction
     from clustertrace.sink_identity import merged_mask
     from clustertrace.tracing import trace
     import numpy as np
@@ -148,6 +150,8 @@ def measure_run(path, *, phi_bg, label, t_ff=None, at=(1.5, 2.0), progress=None,
     for t, r in zip(at, at_rows.itertuples()):
         row[f"n_sinks@{t:g}"] = r.n_sinks
         row[f"f_sinks@{t:g}"] = r.f_sinks
+    for f in FRACTIONS:
+        row[f"t_f{f:g}"] = time_to_fraction(best, f) / scale
     last = series[len(series) - 1]
     s = last.sinks
     masses = (np.asarray(s["mass"], float)[~merged_mask(s)] if s.n else np.zeros(0))
