@@ -217,9 +217,47 @@ def sfe_per_freefall(m_acc, m_all, t, t_ff):
         return (m_acc / m_all) / (float(t) / np.asarray(t_ff, dtype=float))
 
 
-@cu.code_units(times=cu.TIME, bins=cu.NUMBER_DENSITY_CGS_UNIT)
+#: Relative tolerance when comparing an accretion window with the time the run
+#: covers (a window equal to the covered time up to rounding is kept).
+WINDOW_TOLERANCE = 1e-6
+
+
+def _covered_windows(times, t_covered):
+    """Split accretion windows into those the run covers and those it does not.
+
+    Parameters
+    ----------
+    times : sequence of float
+        Requested windows T [Myr].
+    t_covered : float or None
+        Time from the snapshot to the end of the run [Myr]; None: unknown
+        (every window is kept).
+
+    Returns
+    -------
+    kept : tuple of float
+        Windows T <= t_covered, in the order given, then ``t_covered`` itself
+        when some window was longer than the run and ``t_covered`` is longer
+        than every kept window (the truncated windows merged into one
+        window that ends with the run, normalised by the time it covers).
+    dropped : tuple of float
+        Windows longer than the run [Myr].
+    """
+    times = tuple(float(x) for x in times)
+    if t_covered is None or not np.isfinite(t_covered):
+        return times, ()
+    limit = float(t_covered) * (1.0 + WINDOW_TOLERANCE)
+    kept = tuple(T for T in times if T <= limit)
+    dropped = tuple(T for T in times if T > limit)
+    if dropped and t_covered > 0 and all(T < t_covered * (1.0 - WINDOW_TOLERANCE)
+                                         for T in kept):
+        kept = kept + (float(t_covered),)
+    return kept, dropped
+
+
+@cu.code_units(times=cu.TIME, bins=cu.NUMBER_DENSITY_CGS_UNIT, t_end=cu.TIME)
 def density_mass_table(snap, history, times=(0.5, 1.0, 2.0, 5.0), bins=None, *,
-                       mu=cu.MU_DEFAULT):
+                       mu=cu.MU_DEFAULT, t_end=None):
     """Mass per density bin of all gas and of gas accreted within each time (Figs. 5.8, 5.9).
 
     Parameters
@@ -233,17 +271,30 @@ def density_mass_table(snap, history, times=(0.5, 1.0, 2.0, 5.0), bins=None, *,
         Number-density bin edges [cm^-3]; default `default_density_bins`.
     mu : float
         Mean particle mass [m_H].
+    t_end : float, optional
+        Time of the run's last snapshot [Myr].  Windows longer than the run
+        (T > t_end - snap.time) are dropped, and one window of the covered
+        time t_end - snap.time is added in their place (see
+        `_covered_windows`), so no window is normalised by time the run does
+        not cover.  None: every window is kept as given.
 
     Returns
     -------
     pandas.DataFrame
         One row per bin: ``n_lo, n_hi, n_mid, t_ff`` (free-fall time at the
         bin's geometric-centre density [Myr]), ``m_all``, ``m_acc`` (accreted
-        at any later time), and for each T: ``m_acc_<T>`` and ``sfe_ff_<T>``
+        at any later time), and for each kept T: ``m_acc_<T>`` and ``sfe_ff_<T>``
         = (m_acc_T / m_all) / (T / t_ff) (eq. 5.5; NaN where m_all = 0).
+        ``attrs``: ``times`` (the kept windows [Myr]), ``times_dropped``
+        (windows longer than the run [Myr]), ``t_covered`` (t_end - snap.time
+        [Myr], NaN if t_end is None) and ``window_run_end`` (the added window
+        that ends with the run [Myr], NaN if none).
     """
     bins = default_density_bins() if bins is None else np.asarray(bins, dtype=float)
     t = snap.time
+    t_covered = None if t_end is None else float(t_end) - float(t)
+    requested = tuple(float(x) for x in times)
+    times, dropped = _covered_windows(requested, t_covered)
     # one column at a time, each released once used: a few N-arrays at most
     sid, tac = history.lookup(np.asarray(snap.gas["id"], dtype=np.int64))
     snap.gas.release("id")
@@ -271,4 +322,8 @@ def density_mass_table(snap, history, times=(0.5, 1.0, 2.0, 5.0), bins=None, *,
     df = pd.DataFrame(out)
     cc.annotate(df, "density_mass")
     df.attrs["times"] = tuple(float(x) for x in times)
+    df.attrs["times_dropped"] = dropped
+    df.attrs["t_covered"] = np.nan if t_covered is None else t_covered
+    added = [T for T in times if T not in requested]
+    df.attrs["window_run_end"] = added[0] if added else np.nan
     return df

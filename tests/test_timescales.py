@@ -100,3 +100,41 @@ def test_sfe_of_a_constructed_history():
     assert B["sfe_ff_5"] == pytest.approx(0.1 / (5.0 / cu.freefall_time(rho_B)))
     assert np.isnan(d.iloc[1]["sfe_ff_5"])
     assert ts.sfe_per_freefall(1.0, 4.0, 2.0, 1.0) == pytest.approx(0.125)
+
+
+def test_density_mass_windows_longer_than_the_run_are_not_mis_normalised():
+    """A run of 1.7 Myr: the 2 and 5 Myr windows are dropped and one window of
+    the 1.7 Myr covered takes their place, normalised by 1.7 Myr (before, the
+    5 Myr curve was 0.4 times the 2 Myr one)."""
+    rng = np.random.default_rng(3)
+    n = 200
+    rho = 10 ** rng.uniform(-22, -19, n) / cu.DENSITY_CGS
+    gas = {"id": np.arange(1, n + 1), "pos": np.zeros((n, 3)), "vel": np.zeros((n, 3)),
+           "mass": np.ones(n), "h": np.ones(n), "u": np.zeros(n), "rho": rho}
+    snap = Snapshot(0.1, gas=gas)
+    acc_ids = np.arange(1, 151)
+    table = pd.DataFrame({"gas_id": acc_ids, "sink_id": 1,
+                          "time": 0.1 + rng.uniform(0.05, 1.7, len(acc_ids)), "mass": 1.0})
+    h = AccretionHistory(table)
+    bins = np.geomspace(1e1, 1e6, 11)
+    d = ts.density_mass_table(snap, h, times=(0.5, 1.0, 2.0, 5.0), bins=bins, t_end=1.8)
+    cov = 1.8 - 0.1
+    assert d.attrs["t_covered"] == pytest.approx(cov)
+    assert d.attrs["times"] == pytest.approx((0.5, 1.0, cov))
+    assert d.attrs["times_dropped"] == (2.0, 5.0)
+    assert d.attrs["window_run_end"] == pytest.approx(cov)
+    assert all(T <= cov * (1 + 1e-9) for T in d.attrs["times"])
+    assert "m_acc_2" not in d and "sfe_ff_5" not in d
+    col = f"{cov:g}"
+    np.testing.assert_allclose(d[f"m_acc_{col}"], d["m_acc"])      # all later accretion
+    ok = d["m_all"] > 0
+    np.testing.assert_allclose(d.loc[ok, f"sfe_ff_{col}"],
+                               d.loc[ok, "m_acc"] / d.loc[ok, "m_all"]
+                               / (cov / d.loc[ok, "t_ff"]))
+    # a window equal to the covered time is kept and nothing is added
+    d2 = ts.density_mass_table(snap, h, times=(0.5, cov, 5.0), bins=bins, t_end=1.8)
+    assert d2.attrs["times"] == pytest.approx((0.5, cov))
+    assert np.isnan(d2.attrs["window_run_end"])
+    # no end given: the windows as asked
+    d3 = ts.density_mass_table(snap, h, times=(0.5, 5.0), bins=bins)
+    assert d3.attrs["times"] == (0.5, 5.0) and d3.attrs["times_dropped"] == ()

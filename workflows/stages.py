@@ -371,8 +371,9 @@ def density_mass(p, folder):
     if reason:
         return {"skipped": reason}
     tc = p.config.tables
-    t = density_mass_table(p.view()[0], p.history(), times=tuple(tc.accretion_windows),
-                           bins=_density_bins(p), mu=tc.mu)
+    view = p.view()
+    t = density_mass_table(view[0], p.history(), times=tuple(tc.accretion_windows),
+                           bins=_density_bins(p), mu=tc.mu, t_end=float(view.times[-1]))
     save_table(t, table_path(folder, "density_mass"))
     return {"rows": int(len(t))}
 
