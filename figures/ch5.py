@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.colors import LogNorm, Normalize
 
-from .style import grey_column_density, map_axis_labels, map_image, new_figure
+from .style import grey_column_density, legend_outside, map_axis_labels, map_image, new_figure
 
 #: Colours of the final-sink-mass bins (lowest first).
 BIN_COLOURS = ("tab:blue", "tab:green", "tab:orange", "tab:red", "tab:purple", "tab:brown")
@@ -167,7 +167,7 @@ def fig_5_5(bins):
     ax.set_yscale("log")
     ax.set_xlabel("distance from protosink [pc]")
     ax.set_ylabel(r"$(E_{\rm kin} + E_{\rm th}) / |E_{\rm grav}|$")
-    ax.legend(loc="upper left")
+    legend_outside(fig, ax)
     return fig
 
 
@@ -196,38 +196,53 @@ def fig_5_6(reservoirs, hmr_bins):
     ax.set_yscale("log")
     ax.set_xlabel("sink age [Myr]")
     ax.set_ylabel("reservoir half-mass radius [pc]")
-    if len(hmr_bins[hmr_bins["hmr_mean"] > 0]):
-        ax.legend(loc="upper right")
+    legend_outside(fig, ax, ncols=3)
     return fig
 
 
 #: Columns of the three predicted timescales of Fig. 5.7 and their labels.
-TIMESCALES = (("mean_clump", r"$t_{\rm clump}$ (eq. 5.1)", "tab:blue"),
-              ("mean_core", r"$t_{\rm core}$ (eq. 5.2)", "tab:orange"),
-              ("mean_flow", r"$t_{\rm flow}$ (eq. 5.3)", "tab:green"))
+TIMESCALES = (("median_clump", r"$t_{\rm clump}$ (eq. 5.1)", "tab:blue"),
+              ("median_core", r"$t_{\rm core}$ (eq. 5.2)", "tab:orange"),
+              ("median_flow", r"$t_{\rm flow}$ (eq. 5.3)", "tab:green"))
+
+#: Fewest particles a density bin of Fig. 5.7 needs to be drawn (sparser bins
+#: are masked: a median of a handful of ratios says little).
+MIN_BIN_COUNT = 10
 
 
 def fig_5_7(bins):
-    """Fig. 5.7: mean t_pred / t_depl vs initial gas density for t_clump, t_core, t_flow.
+    """Fig. 5.7: median t_pred / t_depl vs initial gas density for t_clump, t_core, t_flow.
+
+    Bins holding fewer than `MIN_BIN_COUNT` particles are masked; the number
+    of particles per bin is written above the x axis.
 
     Parameters
     ----------
     bins : pandas.DataFrame
         `clustertrace.timescales.binned_ratios`: ``n_mid`` [cm^-3], ``count``,
-        ``mean_clump, mean_core, mean_flow``.
+        ``median_clump, median_core, median_flow`` (receding particles count
+        as +inf for t_flow).
     """
+    from matplotlib.transforms import blended_transform_factory
     fig, ax = new_figure()
-    b = bins[bins["count"] > 0]
+    b = bins[bins["count"] >= MIN_BIN_COUNT]
     for col, label, colour in TIMESCALES:
-        ok = b[col] > 0
+        ok = np.isfinite(b[col]) & (b[col] > 0)
         ax.plot(b.loc[ok, "n_mid"], b.loc[ok, col], marker="o", ms=3, color=colour,
                 label=label)
     ax.axhline(1.0, color="0.4", lw=0.8, ls="--")
     ax.set_xscale("log")
     ax.set_yscale("log")
+    trans = blended_transform_factory(ax.transData, ax.transAxes)
+    for n, c in zip(b["n_mid"], b["count"]):
+        ax.text(n, 0.02, f"{int(c)}", transform=trans, ha="center", va="bottom",
+                fontsize=6, color="0.3")
+    sparse = bins[(bins["count"] > 0) & (bins["count"] < MIN_BIN_COUNT)]
+    ax.set_title(f"median per bin (particles per bin at the bottom); {len(sparse)} "
+                 f"bins with < {MIN_BIN_COUNT} particles masked", fontsize=8)
     ax.set_xlabel(r"initial gas density $n$ [cm$^{-3}$]")
-    ax.set_ylabel(r"$\langle t_{\rm pred} / t_{\rm depl} \rangle$")
-    ax.legend(loc="best")
+    ax.set_ylabel(r"median $t_{\rm pred} / t_{\rm depl}$")
+    legend_outside(fig, ax, ncols=3)
     return fig
 
 
@@ -243,7 +258,24 @@ def _density_xlim(ax, dm):
 
 
 def _windows(table):
-    return [float(t) for t in table.attrs.get("times", ())]
+    """(T [Myr], legend label) of each window of a `density_mass_table`."""
+    end = float(table.attrs.get("window_run_end", np.nan))
+    out = []
+    for T in (float(t) for t in table.attrs.get("times", ())):
+        if np.isfinite(end) and np.isclose(T, end):
+            out.append((T, f"accreted by the end of the run ({T:.3g} Myr)"))
+        else:
+            out.append((T, f"accreted within {T:g} Myr"))
+    return out
+
+
+def _dropped_note(ax, table):
+    """Title naming the windows longer than the run (not drawn)."""
+    dropped = table.attrs.get("times_dropped", ())
+    if len(dropped):
+        cov = float(table.attrs.get("t_covered", np.nan))
+        ax.set_title(f"windows of {', '.join(f'{T:g}' for T in dropped)} Myr omitted: "
+                     f"longer than the run ({cov:.3g} Myr)", fontsize=8)
 
 
 def _edges(table):
@@ -257,21 +289,24 @@ def fig_5_8(dm):
     ----------
     dm : pandas.DataFrame
         `density_mass_table`: ``n_lo, n_hi`` [cm^-3], ``m_all``, ``m_acc_<T>``
-        [Msun]; ``attrs["times"]`` the windows T [Myr].
+        [Msun]; ``attrs["times"]`` the windows T [Myr] (a window equal to
+        ``attrs["window_run_end"]`` ends with the run and is labelled so;
+        ``attrs["times_dropped"]``, windows longer than the run, are named
+        in the title, not drawn).
     """
     fig, ax = new_figure()
     edges = _edges(dm)
     ax.stairs(dm["m_all"], edges, color="k", lw=1.5, label="all gas")
-    for T, ls in zip(_windows(dm), _LINESTYLES):
+    for (T, label), ls in zip(_windows(dm), _LINESTYLES):
         m = dm[f"m_acc_{T:g}"]
-        ax.stairs(m, edges, lw=1.3, ls=ls,
-                  label=f"accreted within {T:g} Myr" + ("" if m.sum() > 0 else " (none)"))
+        ax.stairs(m, edges, lw=1.3, ls=ls, label=label + ("" if m.sum() > 0 else " (none)"))
     _density_xlim(ax, dm)
+    _dropped_note(ax, dm)
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel(r"initial gas density $n$ [cm$^{-3}$]")
     ax.set_ylabel(rf"mass [{MSUN}]")
-    ax.legend(loc="best")
+    legend_outside(fig, ax)
     return fig
 
 
@@ -281,18 +316,20 @@ def fig_5_9(dm):
     Parameters
     ----------
     dm : pandas.DataFrame
-        `density_mass_table`: ``n_mid`` [cm^-3], ``sfe_ff_<T>``; attrs ``times``.
+        `density_mass_table`: ``n_mid`` [cm^-3], ``sfe_ff_<T>``; attrs as in
+        `fig_5_8` (each window normalised by the time it covers).
     """
     fig, ax = new_figure()
-    for T, ls in zip(_windows(dm), _LINESTYLES):
+    for (T, label), ls in zip(_windows(dm), _LINESTYLES):
         s = dm[f"sfe_ff_{T:g}"]
         ok = np.isfinite(s) & (s > 0)
         ax.plot(dm.loc[ok, "n_mid"], s[ok], marker="o", ms=3, ls=ls,
-                label=f"accreted within {T:g} Myr" + ("" if ok.any() else " (none)"))
+                label=label + ("" if ok.any() else " (none)"))
     _density_xlim(ax, dm)
+    _dropped_note(ax, dm)
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel(r"initial gas density $n$ [cm$^{-3}$]")
     ax.set_ylabel(r"SFE per free-fall time $\epsilon_{\rm ff}$")
-    ax.legend(loc="best")
+    legend_outside(fig, ax)
     return fig

@@ -42,6 +42,42 @@ def new_figure(**kwargs):
     return fig, ax
 
 
+def legend_outside(fig, ax=None, *, ncols=2, **kwargs):
+    """A figure legend below the axes (outside every data area).
+
+    Uses the constrained layout's ``"outside lower center"`` placement, so the
+    axes shrink to make room instead of the legend covering data.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        Drawn with `new_figure` (constrained layout).
+    ax : matplotlib.axes.Axes or sequence of Axes, optional
+        Where the labelled artists are (default every axes of ``fig``);
+        labels repeated across axes are shown once.
+    ncols : int
+        Legend columns.
+    **kwargs
+        Passed to ``fig.legend``.
+
+    Returns
+    -------
+    matplotlib.legend.Legend or None
+        None when no artist has a label.
+    """
+    axes = fig.axes if ax is None else np.atleast_1d(ax).ravel()
+    handles, labels = [], []
+    for a in axes:
+        for h, lab in zip(*a.get_legend_handles_labels()):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
+    if not handles:
+        return None
+    return fig.legend(handles, labels, loc="outside lower center",
+                      ncols=min(ncols, len(handles)), **kwargs)
+
+
 def map_image(table, column="sigma_cgs"):
     """A map table (one row per pixel, `workflows.tables.map_table`) as an image.
 

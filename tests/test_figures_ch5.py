@@ -5,7 +5,10 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 
+import pandas as pd
+
 from clusterseries import final_sink_masses
+from figure_checks import legend_off_axes
 from figures import ch5
 from figures.style import map_image
 from tracerun import cluster_run
@@ -109,42 +112,91 @@ def test_5_6_dots_per_reservoir_and_bin_means(run):
     assert small.get_offsets()[:, 0].min() < 0
 
 
+def test_5_5_5_6_legends_off_the_data(run):
+    fig = ch5.fig_5_5(run.table("presink", "bins_binding"))
+    assert legend_off_axes(fig, fig.axes[0])
+    fig = ch5.fig_5_6(run.table("reservoirs", "reservoirs"),
+                      run.table("reservoirs", "hmr_age_bins"))
+    assert legend_off_axes(fig, fig.axes[0])
+
+
 def test_5_7_three_ratio_lines(run):
     bins = run.table("timescales", "timescale_bins")
     fig = ch5.fig_5_7(bins)
     ax = fig.axes[0]
     lines = {ln.get_label(): ln for ln in ax.lines}
     for col, label, _ in ch5.TIMESCALES:
-        b = bins[(bins["count"] > 0) & (bins[col] > 0)]
+        assert col.startswith("median_")
+        b = bins[(bins["count"] >= ch5.MIN_BIN_COUNT) & np.isfinite(bins[col])
+                 & (bins[col] > 0)]
         np.testing.assert_allclose(lines[label].get_ydata(), b[col])
         np.testing.assert_allclose(lines[label].get_xdata(), b["n_mid"])
     assert "cm$^{-3}$" in ax.get_xlabel()
 
 
+def test_5_7_medians_with_counts_and_sparse_bins_masked():
+    rng = np.random.default_rng(7)
+    counts = np.array([0, 3, ch5.MIN_BIN_COUNT - 1, ch5.MIN_BIN_COUNT, 40, 200])
+    n_lo = np.geomspace(1.0, 1e6, len(counts) + 1)
+    rows = []
+    for c, lo, hi in zip(counts, n_lo[:-1], n_lo[1:]):
+        # skewed ratios: the mean lies well above the median
+        x = {k: rng.lognormal(0.0, 1.5, c) for k in ("clump", "core", "flow")}
+        rows.append({"n_lo": lo, "n_hi": hi, "n_mid": np.sqrt(lo * hi), "count": int(c),
+                     **{f"mean_{k}": v.mean() if c else np.nan for k, v in x.items()},
+                     **{f"median_{k}": np.median(v) if c else np.nan
+                        for k, v in x.items()}})
+    bins = pd.DataFrame(rows)
+    fig = ch5.fig_5_7(bins)
+    ax = fig.axes[0]
+    dense = bins[bins["count"] >= ch5.MIN_BIN_COUNT]
+    for col, label, _ in ch5.TIMESCALES:
+        ln = [x for x in ax.lines if x.get_label() == label][0]
+        np.testing.assert_allclose(ln.get_xdata(), dense["n_mid"])       # sparse masked
+        np.testing.assert_allclose(ln.get_ydata(), dense[col])           # the medians
+        kind = col.split("_", 1)[1]
+        assert not np.allclose(ln.get_ydata(), dense[f"mean_{kind}"])
+    shown = sorted(int(t.get_text()) for t in ax.texts)
+    assert shown == sorted(dense["count"].tolist())                      # count per bin
+    assert "median" in ax.get_ylabel()
+    assert legend_off_axes(fig, ax)
+
+
 def test_5_8_histograms_hold_all_and_accreted_mass(run):
     dm = run.table("density_mass", "density_mass")
+    t_cov = dm.attrs["t_covered"]
+    assert 0.6 < t_cov < 0.8                             # the run lasts 0.7 Myr
+    # no window longer than the run; 1, 2, 5 Myr merge into one ending with the run
+    assert max(dm.attrs["times"]) <= t_cov * (1 + 1e-9)
+    assert tuple(dm.attrs["times_dropped"]) == (1.0, 2.0, 5.0)
+    assert dm.attrs["times"] == pytest.approx((0.5, t_cov))
     fig = ch5.fig_5_8(dm)
     steps = fig.axes[0].patches
-    assert len(steps) == 1 + 4                           # all gas + four windows
+    assert len(steps) == 1 + 2                           # all gas + two windows
     vals = [p.get_data().values for p in steps]
     assert vals[0].sum() == pytest.approx(M_GAS_TOTAL)
-    # the run lasts 0.7 Myr: everything is accreted within 1, 2 and 5 Myr
-    for v in vals[2:]:
-        assert v.sum() == pytest.approx(sum(FINAL.values()))
+    # everything is accreted by the end of the run
+    assert vals[2].sum() == pytest.approx(sum(FINAL.values()))
     assert vals[1].sum() < vals[2].sum()                 # within 0.5 Myr: less
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert "end of the run" in labels[-1]
+    assert "1, 2, 5 Myr omitted" in fig.axes[0].get_title()
     assert "cm$^{-3}$" in fig.axes[0].get_xlabel()
+    assert legend_off_axes(fig, fig.axes[0])
 
 
 def test_5_9_sfe_lines_equal_eq_5_5_column(run):
     dm = run.table("density_mass", "density_mass")
     fig = ch5.fig_5_9(dm)
     lines = [ln for ln in fig.axes[0].lines]
-    assert len(lines) == 4
-    for ln, T in zip(lines, (0.5, 1.0, 2.0, 5.0)):
+    windows = dm.attrs["times"]
+    assert len(lines) == len(windows) == 2
+    for ln, T in zip(lines, windows):
         s = dm[f"sfe_ff_{T:g}"]
         ok = np.isfinite(s) & (s > 0)
         np.testing.assert_allclose(ln.get_ydata(), s[ok])
-        # eq. 5.5 by hand from the same table
+        # eq. 5.5 by hand, each window normalised by the time it covers (<= the run)
+        assert T <= dm.attrs["t_covered"] * (1 + 1e-9)
         np.testing.assert_allclose(ln.get_ydata(), (dm.loc[ok, f"m_acc_{T:g}"]
                                                     / dm.loc[ok, "m_all"])
                                    / (T / dm.loc[ok, "t_ff"]))
