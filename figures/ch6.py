@@ -5,7 +5,7 @@ import numpy as np
 from matplotlib.collections import LineCollection
 from matplotlib.ticker import FuncFormatter, NullFormatter
 
-from .style import new_figure
+from .style import AXIS_NAMES, legend_outside, new_figure
 
 
 def fig_6_1(totals):
@@ -112,9 +112,13 @@ def _time_colour(fig, ax, x, y, t, *, s=12, label="time [Myr]", **kwargs):
     return sc
 
 
+#: Marker area of the sinks over the grey gas of Fig. 6.2 [points^2].
+SINK_MARKER_SIZE = 22
+
+
 def fig_6_2(gas_map, sinks, clusters):
-    """Fig. 6.2: x-z column density of gas (grey), sinks as dots and clusters as
-    open circles at their centres of mass, last snapshot.
+    """Fig. 6.2: x-z column density of gas (grey), sinks as gold dots edged in
+    black and clusters as open red circles at their centres of mass, last snapshot.
 
     Parameters
     ----------
@@ -130,11 +134,12 @@ def fig_6_2(gas_map, sinks, clusters):
     im = grey_column_density(ax, gas_map)
     if im is not None:
         fig.colorbar(im, ax=ax, label=r"$\Sigma_{\rm gas}$ [g cm$^{-2}$]")
-    ax.scatter(sinks["x"], sinks["z"], s=4, c="tab:blue", lw=0, label="sinks")
+    ax.scatter(sinks["x"], sinks["z"], s=SINK_MARKER_SIZE, c="gold", edgecolors="k",
+               lw=0.6, zorder=3, label="sinks")
     ax.scatter(clusters["x"], clusters["z"], s=120, facecolors="none",
-               edgecolors="r", lw=1.2, label="clusters")
+               edgecolors="r", lw=1.2, zorder=4, label="clusters")
     map_axis_labels(ax, gas_map)
-    ax.legend(loc="upper right")
+    legend_outside(fig, ax)
     return fig
 
 
@@ -271,6 +276,9 @@ def fig_6_7(sinks):
                             c=g.loc[~free, "m_cluster"], cmap="viridis", norm=norm, lw=0)
         ax.set_xscale("log")
         ax.set_yscale("log")
+        # minor labels only at 2 and 5 x 10^k: 3 and 4 x 10^k collide
+        ax.xaxis.set_minor_formatter(FuncFormatter(_label_2_5))
+        ax.yaxis.set_minor_formatter(FuncFormatter(_label_2_5))
         ax.set_title(f"t = {t:.3g} Myr")
         ax.set_xlabel(r"initial protosink density $n$ [cm$^{-3}$]")
     axes[0, 0].set_ylabel(rf"sink local density [{MSUN} pc$^{{-3}}$]")
@@ -390,7 +398,7 @@ def fig_6_11(clusters, reference):
     # minor labels only at 2 and 5 x 10^k (all of them collide over 1-2 decades)
     ax.xaxis.set_minor_formatter(FuncFormatter(_label_2_5))
     ax.yaxis.set_minor_formatter(NullFormatter())
-    ax.legend(loc="lower right", fontsize=6)
+    legend_outside(fig, ax, fontsize=6)
     return fig
 
 
@@ -414,30 +422,53 @@ def fig_6_12(clusters):
     return fig
 
 
+def projection_of_largest_component(L):
+    """The projection plane that contains the largest angular-momentum component.
+
+    Parameters
+    ----------
+    L : (n, 3) array_like
+        Angular momenta (any unit).
+
+    Returns
+    -------
+    (int, int)
+        Axis indices (0 = x, 1 = y, 2 = z), in increasing order: the axis of
+        the largest total |L_k| (summed over the rows) and the next largest.
+    """
+    tot = np.nansum(np.abs(np.asarray(L, dtype=float).reshape(-1, 3)), axis=0)
+    first, second = np.argsort(-tot, kind="stable")[:2]
+    return tuple(sorted((int(first), int(second))))
+
+
 def fig_6_13(sinks, clusters):
     """Fig. 6.13: sinks (grey), cluster centres (red) and angular momentum vectors
-    projected on x-z, coloured by |L|, last snapshot.
+    projected on the plane holding the largest component (the axis of the
+    largest total |L_k| and the next largest; `projection_of_largest_component`),
+    coloured by |L|, last snapshot.  The axis labels say which is the largest.
 
     Parameters
     ----------
     sinks : pandas.DataFrame
-        Last-snapshot sink rows (``x, z`` [pc]).
+        Last-snapshot sink rows (``x, y, z`` [pc]).
     clusters : pandas.DataFrame
-        Last-snapshot cluster rows: ``x, z`` [pc], ``Lx, Ly, Lz`` [Msun pc^2 Myr^-1].
+        Last-snapshot cluster rows: ``x, y, z`` [pc], ``Lx, Ly, Lz`` [Msun pc^2 Myr^-1].
     """
     from matplotlib.colors import LogNorm
     fig, ax = new_figure()
-    ax.scatter(sinks["x"], sinks["z"], s=3, c="0.6", lw=0, label="sinks")
-    ax.scatter(clusters["x"], clusters["z"], s=25, c="r", zorder=3, label="cluster centres")
     L = clusters[["Lx", "Ly", "Lz"]].to_numpy(float)
+    i, j = projection_of_largest_component(L) if len(L) else (0, 2)
+    a, b = AXIS_NAMES[i], AXIS_NAMES[j]
+    ax.scatter(sinks[a], sinks[b], s=3, c="0.6", lw=0, label="sinks")
+    ax.scatter(clusters[a], clusters[b], s=25, c="r", zorder=3, label="cluster centres")
     mag = np.linalg.norm(L, axis=1)
     ok = mag > 0
     if ok.any():
         from matplotlib.colors import Normalize
-        span = max(np.ptp(sinks["x"]), np.ptp(sinks["z"]), 1e-3)
+        span = max(np.ptp(sinks[a]), np.ptp(sinks[b]), 1e-3)
         length = span / 6.0
-        x0, z0 = clusters.loc[ok, "x"].to_numpy(), clusters.loc[ok, "z"].to_numpy()
-        ux, uz = L[ok, 0] / mag[ok], L[ok, 2] / mag[ok]
+        x0, z0 = clusters.loc[ok, a].to_numpy(), clusters.loc[ok, b].to_numpy()
+        ux, uz = L[ok, i] / mag[ok], L[ok, j] / mag[ok]
         lo, hi = mag[ok].min(), mag[ok].max()
         norm = LogNorm(lo, hi) if hi > lo * 1.01 else Normalize(0.9 * lo, 1.1 * hi)
         q = ax.quiver(x0, z0, ux, uz, mag[ok], cmap="plasma", norm=norm, angles="xy",
@@ -445,10 +476,13 @@ def fig_6_13(sinks, clusters):
         ax.update_datalim(np.column_stack([x0 + ux * length, z0 + uz * length]))
         ax.autoscale_view()
         fig.colorbar(q, ax=ax, label=rf"$|L|$ [{MSUN} pc$^2$ Myr$^{{-1}}$]")
+    big = int(np.argmax(np.nansum(np.abs(L), axis=0))) if len(L) else -1
+    mark = {k: (f" (largest component $L_{AXIS_NAMES[k]}$)" if k == big else "")
+            for k in (i, j)}
     ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x [pc]")
-    ax.set_ylabel("z [pc]")
-    ax.legend(loc="upper right")
+    ax.set_xlabel(f"{a} [pc]{mark[i]}")
+    ax.set_ylabel(f"{b} [pc]{mark[j]}")
+    legend_outside(fig, ax)
     return fig
 
 
@@ -535,14 +569,15 @@ def fig_6_16(clusters, tracks):
     ax.set_xscale("log")
     ax.set_xlabel(rf"cluster mass [{MSUN}]")
     ax.set_ylabel("mass accreted inside the cluster / cluster mass")
-    ax.legend(loc="upper left")
+    legend_outside(fig, ax, ncols=1)
     return fig
 
 
 def fig_6_17(acc, paths, formation):
     """Fig. 6.17: accretion time of gas vs its distance from the cluster centre of
     mass at accretion (small dots), sink paths (lines) and formation events
-    (large dots), one panel per cluster (the three most massive).
+    (large dots), one panel per cluster (the three most massive).  A cluster
+    of one sink gets no path (that sink is its centre of mass, r = 0).
 
     Parameters
     ----------
@@ -559,17 +594,23 @@ def fig_6_17(acc, paths, formation):
     for ax, rank in zip(axes[0], ranks):
         a = acc[acc["rank"] == rank]
         ax.scatter(a["r"], a["t_acc"], s=2, c="0.5", lw=0, label="accretion")
-        for _, g in paths[paths["rank"] == rank].groupby("sink_id"):
-            g = g.sort_values("time")
-            ax.plot(g["r"], g["time"], lw=0.9, color=TOP_COLOURS[int(rank) % 3], alpha=0.8)
+        mine = paths[paths["rank"] == rank]
+        n_sinks = mine["sink_id"].nunique()
+        colour = TOP_COLOURS[int(rank) % 3]
+        if n_sinks > 1:            # one sink is its own centre of mass: r = 0 always
+            for _, g in mine.groupby("sink_id"):
+                g = g.sort_values("time")
+                ax.plot(g["r"], g["time"], lw=0.9, color=colour, alpha=0.8,
+                        label="sink paths")
         f = formation[formation["rank"] == rank]
-        ax.scatter(f["r"], f["t_form"], s=30, c=TOP_COLOURS[int(rank) % 3],
+        ax.scatter(f["r"], f["t_form"], s=30, c=colour,
                    edgecolor="k", zorder=3, label="sink formation")
         ax.set_xscale("symlog", linthresh=0.1)
-        ax.set_title(f"cluster rank {int(rank) + 1}")
+        ax.set_title(f"cluster rank {int(rank) + 1}"
+                     + (" (one sink: no path)" if n_sinks == 1 else ""))
         ax.set_xlabel("distance from cluster centre of mass [pc]")
     axes[0, 0].set_ylabel("time [Myr]")
-    axes[0, 0].legend(loc="lower right")
+    legend_outside(fig, axes, ncols=3)
     return fig
 
 

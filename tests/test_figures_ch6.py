@@ -3,9 +3,11 @@ series: 24 sinks in three clumps; clumps A and B (8 sinks each) merge into one
 16-sink cluster (a major merger), clump C stays an 8-sink cluster."""
 import matplotlib.pyplot as plt
 import numpy as np
+import pandas as pd
 import pytest
 
 from clusterseries import final_sink_masses
+from figure_checks import legend_off_axes, overlapping_ticklabels
 from figures import ch4, ch6
 from tracerun import cluster_run
 from workflows.figures_stage import Inputs
@@ -71,6 +73,13 @@ def test_6_2_sinks_and_cluster_circles(inp):
     assert len(circles.get_offsets()) == 2
     assert ax.get_ylabel() == "z [pc]"
     assert "g cm$^{-2}$" in fig.axes[1].get_ylabel()
+    # sinks stand out over the grey gas: large, coloured, edged markers
+    assert (sinks.get_sizes() >= 15).all()
+    assert (sinks.get_linewidths() > 0).all()
+    face, edge = sinks.get_facecolors()[0], sinks.get_edgecolors()[0]
+    assert np.abs(face[:3] - edge[:3]).sum() > 1.0            # edge contrasts with face
+    assert np.ptp(face[:3]) > 0.3                             # not a grey
+    assert legend_off_axes(fig, ax)
 
 
 def test_6_3_colours_are_star_formation_ages(inp):
@@ -125,6 +134,21 @@ def test_6_7_two_epochs(inp):
     assert "M$_\\odot$ pc$^{-3}$" in fig.axes[0].get_ylabel()
 
 
+def test_6_7_tick_labels_do_not_overlap():
+    rng = np.random.default_rng(11)
+    n = 40
+    s = pd.DataFrame({"time": np.repeat([1.3, 1.5], n),
+                      "n_proto0": 10 ** rng.uniform(np.log10(700), np.log10(4500), 2 * n),
+                      "rho_local": 10 ** rng.uniform(-0.7, 1.0, 2 * n),
+                      "cluster_id": np.where(rng.random(2 * n) < 0.4, 1, -1),
+                      "m_cluster": 2000.0})
+    s.loc[s["cluster_id"] < 0, "m_cluster"] = np.nan
+    fig = ch6.fig_6_7(s)
+    for ax in fig.axes[:2]:
+        assert overlapping_ticklabels(fig, ax.xaxis) == []
+        assert overlapping_ticklabels(fig, ax.yaxis) == []
+
+
 def test_6_8_profiles_and_slopes(inp):
     prof = inp.table("figure_data", "profiles_6_8")
     slopes = inp.table("figure_data", "slopes_6_8")
@@ -160,6 +184,7 @@ def test_6_11_mass_vs_twice_hmr(inp):
     np.testing.assert_allclose(pts[:, 1], cl.loc[ok, "m_sinks"])
     # three iso-density, two iso-potential lines and the clump relation
     assert len(ax.lines) == 6
+    assert legend_off_axes(fig, ax)            # the legend hides no line (rho = 1 ...)
     iso = ref[(ref["kind"] == "density") & (ref["value"] == 100.0)]
     np.testing.assert_allclose(iso["M"], 4 / 3 * np.pi * 100.0 * iso["R"] ** 3)
     # clumps: log10 M = 3.42 + 1.67 log10(R / 2); at R = 2 pc, 10^3.42 Msun
@@ -194,6 +219,29 @@ def test_6_13_one_arrow_per_cluster(inp):
         last[["Lx", "Ly", "Lz"]].to_numpy(), axis=1))
 
 
+def test_6_13_projection_holds_the_largest_component():
+    rng = np.random.default_rng(5)
+    sinks = pd.DataFrame(rng.normal(size=(30, 3)), columns=["x", "y", "z"])
+    L = np.column_stack([rng.normal(0, 0.1, 3), rng.normal(0, 0.1, 3), [5.0, -4.0, 6.0]])
+    L[:, [1, 2]] = L[:, [2, 1]]                        # the largest component is L_y
+    clusters = pd.DataFrame({"x": [0.0, 1.0, -1.0], "y": [0.5, 0.0, -0.5],
+                             "z": [0.2, -0.2, 0.0], "Lx": L[:, 0], "Ly": L[:, 1],
+                             "Lz": L[:, 2]})
+    assert ch6.projection_of_largest_component(L) in ((0, 1), (1, 2))
+    fig = ch6.fig_6_13(sinks, clusters)
+    ax = fig.axes[0]
+    q = [c for c in ax.collections if c.__class__.__name__ == "Quiver"][0]
+    i, j = ch6.projection_of_largest_component(L)
+    mag = np.linalg.norm(L, axis=1)
+    np.testing.assert_allclose(q.U, L[:, i] / mag)
+    np.testing.assert_allclose(q.V, L[:, j] / mag)
+    # the arrows show most of each vector (x-z would show almost nothing)
+    assert (np.hypot(q.U, q.V) > 0.9).all()
+    labels = ax.get_xlabel() + ax.get_ylabel()
+    assert "y [pc]" in labels and "largest component $L_y$" in labels
+    assert legend_off_axes(fig, ax)
+
+
 def test_6_14_member_sinks_of_the_second_cluster(inp):
     vd = inp.table("figure_data", "velocity_6_14")
     fig = ch6.fig_6_14(vd)
@@ -224,6 +272,7 @@ def test_6_16_two_highlighted_tracks(inp):
     assert [ln.get_color() for ln in ax.lines] == ["r", "b"]
     np.testing.assert_allclose(ax.lines[0].get_ydata(),
                                tracks[0].sort_values("time")["f_acc_clustered"])
+    assert legend_off_axes(fig, ax)
     assert (cl["f_acc_clustered"].between(0, 1)).all()
 
 
@@ -238,3 +287,22 @@ def test_6_17_one_panel_per_final_cluster(inp):
     np.testing.assert_allclose(axes[0].collections[0].get_offsets()[:, 1],
                                acc.loc[acc["rank"] == 0, "t_acc"])
     assert axes[0].get_ylabel() == "time [Myr]"
+    assert legend_off_axes(fig, axes)
+
+
+def test_6_17_no_path_for_a_one_sink_cluster():
+    rng = np.random.default_rng(2)
+    t = np.linspace(0.1, 1.0, 6)
+    paths = pd.concat([pd.DataFrame({"rank": 0, "sink_id": k, "time": t,
+                                     "r": rng.uniform(0.1, 2.0, len(t))}) for k in (1, 2, 3)]
+                      + [pd.DataFrame({"rank": 1, "sink_id": 9, "time": t, "r": 0.0})])
+    acc = pd.DataFrame({"rank": rng.integers(0, 2, 50), "r": rng.uniform(0, 2, 50),
+                        "t_acc": rng.uniform(0, 1, 50)})
+    form = pd.DataFrame({"rank": [0, 0, 0, 1], "r": [0.5, 0.7, 0.9, 0.0],
+                         "t_form": [0.1, 0.2, 0.3, 0.1]})
+    fig = ch6.fig_6_17(acc, paths, form)
+    axes = [ax for ax in fig.axes if ax.get_title()]
+    assert len(axes) == 2
+    assert len(axes[0].lines) == 3                    # one path per sink of rank 0
+    assert len(axes[1].lines) == 0                    # one sink: no line from r = 0
+    assert "one sink" in axes[1].get_title()

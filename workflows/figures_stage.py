@@ -203,8 +203,8 @@ def _f6_1(inp):
     return ch6.fig_6_1(inp.table("totals", "totals"))
 
 
-@register("6.2", "Column density of gas in x-z (grey), sinks (dots) and cluster centres of "
-          "mass (open circles) at the last snapshot.")
+@register("6.2", "Column density of gas in x-z (grey), sinks (gold dots) and cluster "
+          "centres of mass (open red circles) at the last snapshot.")
 def _f6_2(inp):
     cl = inp.at_last_time(inp.table("cluster_table", "clusters"))
     return ch6.fig_6_2(inp.table("maps", "last_xz"), inp.last_sinks(), cl)
@@ -299,8 +299,8 @@ def _f6_12(inp):
 
 
 @register("6.13", "Sinks (grey), cluster centres of mass (red) and the direction of each "
-          "cluster's angular momentum projected on x-z, coloured by its magnitude, at the "
-          "last snapshot.")
+          "cluster's angular momentum projected on the plane holding its largest component "
+          "(named on the axes), coloured by its magnitude, at the last snapshot.")
 def _f6_13(inp):
     return ch6.fig_6_13(inp.last_sinks(), inp.at_last_time(inp.clusters()))
 
