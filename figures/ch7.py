@@ -125,8 +125,39 @@ def compactness_times(systems, system, t_min=None, *, offset=0.5, hmr="hmr_conse
     return [near(t_min - offset), near(t_min), near(t_min + offset), float(t[-1])]
 
 
+#: What each of Fig. 7.2's four times is (`compactness_times` order).
+EPOCH_NAMES = ("before maximum compactness", "maximum compactness",
+               "after maximum compactness", "end")
+
+
+def distinct_epochs(times, names=EPOCH_NAMES):
+    """Merge coinciding epochs: one (time, "name = name") per distinct time.
+
+    Parameters
+    ----------
+    times : sequence of float
+        Epoch times [Myr].
+    names : sequence of str
+        What each time is.
+
+    Returns
+    -------
+    list of (float, str)
+        In the order of first appearance; times within 1e-9 Myr are one epoch.
+    """
+    out = []
+    for t, name in zip(times, names):
+        for k, (t0, n0) in enumerate(out):
+            if abs(t0 - float(t)) <= 1e-9:
+                out[k] = (t0, f"{n0} = {name}")
+                break
+        else:
+            out.append((float(t), name))
+    return out
+
+
 def fig_7_2(members, system, times, *, axes=("x", "z")):
-    """Fig. 7.2: the association at four times, members red over all paths grey.
+    """Fig. 7.2: the association at its distinct epochs, members red over all paths grey.
 
     Parameters
     ----------
@@ -135,25 +166,31 @@ def fig_7_2(members, system, times, *, axes=("x", "z")):
     system
         The association.
     times : sequence of 4 float
-        Snapshot times [Myr] (`compactness_times`).
+        Snapshot times [Myr] (`compactness_times`): before, at and after
+        maximum compactness and the end.  Coinciding times are drawn once
+        (`distinct_epochs`), the panel title naming every epoch it shows.
     axes : (str, str)
         Projection.
 
     Notes
     -----
-    Each panel: collection 0 the paths (every member row, grey), collection 1
-    the members at that time (red; formed sinks only).
+    One panel per distinct time (2 x 2 for four, one row for fewer).  Each
+    panel: collection 0 the paths (every member row, grey), collection 1 the
+    members at that time (red; formed sinks only).
     """
     m = _member_rows(members, system)
     a, b = axes
-    fig, axs = new_figure(nrows=2, ncols=2, sharex=True, sharey=True, figsize=(8.0, 5.5))
-    titles = ("before maximum compactness", "maximum compactness",
-              "after maximum compactness", "end")
-    for ax, t, title in zip(axs.ravel(), times, titles):
+    epochs = distinct_epochs(times)
+    n = len(epochs)
+    shape = (2, 2) if n == 4 else (1, max(n, 1))
+    size = (8.0, 5.5) if n == 4 else (3.2 * max(n, 1) + 1.0, 3.4)
+    fig, axs = new_figure(nrows=shape[0], ncols=shape[1], sharex=True, sharey=True,
+                          figsize=size, squeeze=False)
+    for ax, (t, title) in zip(axs.ravel(), epochs):
         ax.scatter(m[a], m[b], s=1, c="0.75", lw=0)
         now = m[np.isclose(m["time"], t) & m["formed"].astype(bool)]
         ax.scatter(now[a], now[b], s=8, c="red", lw=0)
-        ax.set_title(f"{title}: {t:.2f} Myr")
+        ax.set_title(f"{title}: {t:.2f} Myr", fontsize=8)
         ax.set_aspect("equal", adjustable="box")
     for ax in axs[-1]:
         ax.set_xlabel(f"{a} {_PC}")
@@ -222,7 +259,9 @@ def fig_7_4(maps, system, comparisons=()):
     ----------
     maps : pandas.DataFrame
         `clustertrace.diagnostics.system_map_table` rows (``snapshot, time,
-        system, kind, x, y, z``) at three snapshots.
+        system, kind, x, y, z``) at three snapshots; optional
+        ``attrs["epochs"]``: snapshot (str) -> what it is (e.g. "maximum
+        compactness"), named in the row's titles.
     system
         The association.
     comparisons : sequence
@@ -232,16 +271,20 @@ def fig_7_4(maps, system, comparisons=()):
     -----
     Per system: sinks large dots and gas still to be accreted small dots, in
     the thesis colours (association orange / red, first cluster cyan / deep
-    blue, second light pink / green); other gas grey.
+    blue, second light pink / green); other gas grey.  One legend below the
+    axes names the sinks and the gas of each system and the other gas.
     """
+    from matplotlib.lines import Line2D
     snaps = sorted(maps["snapshot"].unique())
-    fig, axs = new_figure(nrows=len(snaps), ncols=2, figsize=(7.0, 3.0 * len(snaps)),
+    epochs = {str(k): v for k, v in dict(maps.attrs.get("epochs", {})).items()}
+    fig, axs = new_figure(nrows=len(snaps), ncols=2, figsize=(7.0, 3.0 * len(snaps) + 0.6),
                           squeeze=False)
     order = [system] + list(comparisons)
     for i, (row, k) in enumerate(zip(axs, snaps)):
         at = maps[maps["snapshot"] == k]
         t = float(at["time"].iloc[0])
         env = at[at["kind"] == "environment"]
+        what = epochs.get(str(int(k)))
         for ax, (a, b) in zip(row, (("x", "y"), ("x", "z"))):
             ax.scatter(env[a], env[b], s=0.5, c="0.8", lw=0)
             for j, s in enumerate(order):
@@ -249,12 +292,21 @@ def fig_7_4(maps, system, comparisons=()):
                 mine = at[at["system"] == s]
                 g, sk = mine[mine["kind"] == "gas"], mine[mine["kind"] == "sink"]
                 ax.scatter(g[a], g[b], s=1, c=gas_c, lw=0)
-                ax.scatter(sk[a], sk[b], s=10, c=sink_c, lw=0,
-                           label=_label(s, j) if (i == 0 and b == "y") else None)
+                ax.scatter(sk[a], sk[b], s=10, c=sink_c, lw=0)
             ax.set_xlabel(f"{a} {_PC}")
             ax.set_ylabel(f"{b} {_PC}")
-            ax.set_title(f"t = {t:.2f} Myr")
-    axs[0][0].legend(loc="upper left", markerscale=1.5)
+            ax.set_title(f"{what}: t = {t:.2f} Myr" if what else f"t = {t:.2f} Myr",
+                         fontsize=9)
+    handles = []
+    for j, s in enumerate(order):
+        sink_c, gas_c = _MAP_COLOURS[j % len(_MAP_COLOURS)]
+        handles.append(Line2D([], [], ls="none", marker="o", ms=5, color=sink_c,
+                              label=f"{_label(s, j)}: sinks"))
+        handles.append(Line2D([], [], ls="none", marker="o", ms=2.5, color=gas_c,
+                              label=f"{_label(s, j)}: gas still to be accreted"))
+    handles.append(Line2D([], [], ls="none", marker="o", ms=2.5, color="0.8",
+                          label="other gas (sample)"))
+    fig.legend(handles=handles, loc="outside lower center", ncols=2)
     return fig
 
 

@@ -118,6 +118,22 @@ def test_fig_7_2_four_times(tables):
         assert f"{t:.2f} Myr" in ax.get_title()
 
 
+def test_fig_7_2_one_panel_per_distinct_epoch(tables):
+    diag, _ = tables
+    t = np.unique(diag.members.loc[diag.members["system"] == "L", "time"])
+    # maximum compactness at the end: after = end = maximum compactness
+    times = [float(t[-4]), float(t[-1]), float(t[-1]), float(t[-1])]
+    fig = ch7.fig_7_2(diag.members, "L", times)
+    assert len(fig.axes) == len(set(times)) == 2
+    titles = [ax.get_title() for ax in fig.axes]
+    assert titles[0].startswith("before maximum compactness")
+    assert ("maximum compactness = after maximum compactness = end" in titles[1]
+            and f"{t[-1]:.2f} Myr" in titles[1])
+    assert ch7.distinct_epochs([1.0, 1.0, 2.0, 2.0]) == [
+        (1.0, "before maximum compactness = maximum compactness"),
+        (2.0, "after maximum compactness = end")]
+
+
 def test_fig_7_3_velocities_relative_to_the_association(tables):
     diag, _ = tables
     ax = ch7.fig_7_3(diag.final_sinks, diag.members, diag.systems, "L").axes[0]
@@ -143,6 +159,28 @@ def test_fig_7_4_maps(forming):
     gas_s = at[(at["system"] == "S") & (at["kind"] == "gas")]
     np.testing.assert_array_equal(ax.collections[1].get_offsets(), gas_s[["x", "y"]])
     assert fig.axes[1].get_ylabel() == "z [pc]" and "0.00 Myr" in ax.get_title()
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert labels == ["association S: sinks", "association S: gas still to be accreted",
+                      "cluster T: sinks", "cluster T: gas still to be accreted",
+                      "other gas (sample)"]
+
+
+def test_fig_7_4_three_epochs_when_maximum_compactness_is_at_an_end(forming):
+    from workflows.stages import _map_epochs
+    for k_min in (0, 9):
+        ep = _map_epochs(10, k_min)
+        assert sorted(ep) == [0, 4, 9] and ep[4] == "midway"
+        assert "maximum compactness" in ep[k_min]
+    assert _map_epochs(10, 6) == {0: "first snapshot", 6: "maximum compactness",
+                                  9: "last snapshot"}
+    _, maps = forming
+    maps = maps.copy()
+    maps.attrs["epochs"] = {"0": "first snapshot", "2": "midway",
+                            "3": "last snapshot = maximum compactness"}
+    fig = ch7.fig_7_4(maps, "S", ["T"])
+    titles = [ax.get_title() for ax in fig.axes]
+    assert len(titles) == 6
+    assert titles[2].startswith("midway") and titles[4].startswith("last snapshot = max")
 
 
 def test_fig_7_9_is_the_tidal_construction():

@@ -431,7 +431,8 @@ def _f7_3(inp):
 
 
 @register("7.4", "x-y and x-z maps at the first snapshot, maximum compactness and the last "
-          "snapshot of {what}{cmp}: their sinks (large dots) and their gas still to be "
+          "snapshot (the middle one when maximum compactness is the first or the last) "
+          "of {what}{cmp}: their sinks (large dots) and their gas still to be "
           "accreted (small dots) over a sample of the other gas (grey).")
 def _f7_4(inp):
     a = _assoc(inp)

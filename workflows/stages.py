@@ -547,10 +547,12 @@ def associations(p, folder):
     chosen = [int(row["system"])] + [int(c) for c in str(row["comparisons"]).split()]
     n = len(view)
     k_min = int(row["snapshot_min"]) if row["snapshot_min"] >= 0 else n - 1
+    epochs = _map_epochs(n, k_min)
     maps_ = system_map_table(view, {c: diag.member_sets[c] for c in chosen
                                     if c in diag.member_sets},
-                             sorted({0, k_min, n - 1}), history=hist,
+                             sorted(epochs), history=hist,
                              background=int(ac.map_background))
+    maps_.attrs["epochs"] = {str(k): v for k, v in epochs.items()}
     for name, df in (("systems", diag.systems), ("members", diag.members),
                      ("final_sinks", diag.final_sinks), ("evidence", det.evidence),
                      ("comparisons", det.comparisons), ("choice", choice),
@@ -558,6 +560,20 @@ def associations(p, folder):
         save_table(_int_ids(df), table_path(folder, name))
     return {"systems": len(systems), "candidates": int(len(det.candidates)),
             "system": int(row["system"]), "flagged": bool(row["flagged"])}
+
+
+def _map_epochs(n, k_min):
+    """Fig. 7.4's snapshots -> what each is: the first, maximum compactness
+    and the last; when maximum compactness is the first or the last snapshot,
+    the middle snapshot stands in (named so) to keep three epochs."""
+    ep = {0: "first snapshot", n - 1: "last snapshot"}
+    if 0 < k_min < n - 1:
+        ep[k_min] = "maximum compactness"
+    else:
+        ep[k_min] = f"{ep[k_min]} = maximum compactness"
+        if n >= 3:
+            ep[(n - 1) // 2] = "midway"
+    return dict(sorted(ep.items()))
 
 
 def _compare_the_shown_system(det, diag, trace_, params, user):
