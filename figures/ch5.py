@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 from matplotlib.colors import LogNorm, Normalize
+from matplotlib.ticker import NullFormatter
 
 from .style import grey_column_density, legend_outside, map_axis_labels, map_image, new_figure
 
@@ -238,8 +239,9 @@ def fig_5_7(bins):
         ax.text(n, 0.02, f"{int(c)}", transform=trans, ha="center", va="bottom",
                 fontsize=6, color="0.3")
     sparse = bins[(bins["count"] > 0) & (bins["count"] < MIN_BIN_COUNT)]
-    ax.set_title(f"median per bin (particles per bin at the bottom); {len(sparse)} "
-                 f"bins with < {MIN_BIN_COUNT} particles masked", fontsize=8)
+    ax.set_title(f"particles per bin at the bottom; {len(sparse)} bins of "
+                 f"< {MIN_BIN_COUNT} masked", fontsize=8)
+    ax.xaxis.set_minor_formatter(NullFormatter())
     ax.set_xlabel(r"initial gas density $n$ [cm$^{-3}$]")
     ax.set_ylabel(r"median $t_{\rm pred} / t_{\rm depl}$")
     legend_outside(fig, ax, ncols=3)
@@ -306,7 +308,7 @@ def fig_5_8(dm):
     ax.set_yscale("log")
     ax.set_xlabel(r"initial gas density $n$ [cm$^{-3}$]")
     ax.set_ylabel(rf"mass [{MSUN}]")
-    legend_outside(fig, ax)
+    legend_outside(fig, ax, ncols=1)
     return fig
 
 
@@ -331,5 +333,5 @@ def fig_5_9(dm):
     ax.set_yscale("log")
     ax.set_xlabel(r"initial gas density $n$ [cm$^{-3}$]")
     ax.set_ylabel(r"SFE per free-fall time $\epsilon_{\rm ff}$")
-    legend_outside(fig, ax)
+    legend_outside(fig, ax, ncols=1)
     return fig

@@ -576,8 +576,9 @@ def fig_6_16(clusters, tracks):
 def fig_6_17(acc, paths, formation):
     """Fig. 6.17: accretion time of gas vs its distance from the cluster centre of
     mass at accretion (small dots), sink paths (lines) and formation events
-    (large dots), one panel per cluster (the three most massive).  A cluster
-    of one sink gets no path (that sink is its centre of mass, r = 0).
+    (large dots), one panel per cluster (the three most massive).  Paths are
+    drawn only at times the cluster holds two or more sinks (a lone sink is
+    its centre of mass, r = 0): a one-sink cluster gets none.
 
     Parameters
     ----------
@@ -597,7 +598,11 @@ def fig_6_17(acc, paths, formation):
         mine = paths[paths["rank"] == rank]
         n_sinks = mine["sink_id"].nunique()
         colour = TOP_COLOURS[int(rank) % 3]
-        if n_sinks > 1:            # one sink is its own centre of mass: r = 0 always
+        # a lone sink is its own centre of mass (r = 0): paths start at the
+        # first time the cluster holds two sinks
+        per_time = mine.groupby("time")["sink_id"].transform("nunique")
+        mine = mine[per_time.to_numpy() > 1]
+        if n_sinks > 1:
             for _, g in mine.groupby("sink_id"):
                 g = g.sort_values("time")
                 ax.plot(g["r"], g["time"], lw=0.9, color=colour, alpha=0.8,
@@ -610,7 +615,7 @@ def fig_6_17(acc, paths, formation):
                      + (" (one sink: no path)" if n_sinks == 1 else ""))
         ax.set_xlabel("distance from cluster centre of mass [pc]")
     axes[0, 0].set_ylabel("time [Myr]")
-    legend_outside(fig, axes, ncols=3)
+    legend_outside(fig, axes, ncols=3 if len(ranks) > 1 else 2)
     return fig
 
 

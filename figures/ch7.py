@@ -296,7 +296,7 @@ def fig_7_4(maps, system, comparisons=()):
             ax.set_xlabel(f"{a} {_PC}")
             ax.set_ylabel(f"{b} {_PC}")
             ax.set_title(f"{what}: t = {t:.2f} Myr" if what else f"t = {t:.2f} Myr",
-                         fontsize=9)
+                         fontsize=8)
     handles = []
     for j, s in enumerate(order):
         sink_c, gas_c = _MAP_COLOURS[j % len(_MAP_COLOURS)]

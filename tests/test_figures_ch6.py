@@ -306,3 +306,11 @@ def test_6_17_no_path_for_a_one_sink_cluster():
     assert len(axes[0].lines) == 3                    # one path per sink of rank 0
     assert len(axes[1].lines) == 0                    # one sink: no line from r = 0
     assert "one sink" in axes[1].get_title()
+
+    # sink 1 alone in its cluster at first (r = 0): its path starts when sink 2 joins
+    early = pd.DataFrame({"rank": 0, "sink_id": 1, "time": [0.0, 0.05], "r": 0.0})
+    fig = ch6.fig_6_17(acc, pd.concat([early, paths]), form)
+    ax = [ax for ax in fig.axes if ax.get_title()][0]
+    assert len(ax.lines) == 3
+    assert min(np.min(ln.get_ydata()) for ln in ax.lines) == pytest.approx(t[0])
+    assert all((np.asarray(ln.get_xdata()) > 0).all() for ln in ax.lines)

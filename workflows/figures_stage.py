@@ -176,21 +176,25 @@ def _f5_6(inp):
                        inp.table("reservoirs", "hmr_age_bins"))
 
 
-@register("5.7", "Mean ratio of the predicted sink formation time (t_clump eq. 5.1, t_core "
+@register("5.7", "Median ratio of the predicted sink formation time (t_clump eq. 5.1, t_core "
           "eq. 5.2, t_flow eq. 5.3) to the depletion time (eq. 5.4) against initial gas "
-          "density, for first-snapshot gas accreted later (t_flow: approaching gas only).")
+          "density, for first-snapshot gas accreted later (t_flow: receding gas counts as "
+          "infinite); particles per bin at the bottom, bins of fewer than "
+          f"{ch5.MIN_BIN_COUNT} particles masked.")
 def _f5_7(inp):
     return ch5.fig_5_7(inp.table("timescales", "timescale_bins"))
 
 
 @register("5.8", "Gas mass per initial density bin: all gas, and gas accreted within each "
-          "accretion window.")
+          "accretion window (windows longer than the run are dropped; one window ending "
+          "with the run takes their place).")
 def _f5_8(inp):
     return ch5.fig_5_8(inp.table("density_mass", "density_mass"))
 
 
 @register("5.9", "Star formation efficiency per free-fall time (eq. 5.5) against initial "
-          "density for the gas accreted within each window.")
+          "density for the gas accreted within each window, each normalised by the time "
+          "it covers (windows longer than the run dropped).")
 def _f5_9(inp):
     return ch5.fig_5_9(inp.table("density_mass", "density_mass"))
 
