@@ -11,6 +11,7 @@ them with provenance (`figures.style.save_figure`).
 """
 from __future__ import annotations
 
+import textwrap
 import os
 
 import numpy as np
@@ -190,7 +191,7 @@ def fig_7_2(members, system, times, *, axes=("x", "z")):
         ax.scatter(m[a], m[b], s=1, c="0.75", lw=0)
         now = m[np.isclose(m["time"], t) & m["formed"].astype(bool)]
         ax.scatter(now[a], now[b], s=8, c="red", lw=0)
-        ax.set_title(f"{title}: {t:.2f} Myr", fontsize=8)
+        ax.set_title(textwrap.fill(f"{title}: {t:.2f} Myr", 48), fontsize=8)
         ax.set_aspect("equal", adjustable="box")
     for ax in axs[-1]:
         ax.set_xlabel(f"{a} {_PC}")

@@ -125,7 +125,7 @@ def test_fig_7_2_one_panel_per_distinct_epoch(tables):
     times = [float(t[-4]), float(t[-1]), float(t[-1]), float(t[-1])]
     fig = ch7.fig_7_2(diag.members, "L", times)
     assert len(fig.axes) == len(set(times)) == 2
-    titles = [ax.get_title() for ax in fig.axes]
+    titles = [ax.get_title().replace("\n", " ") for ax in fig.axes]
     assert titles[0].startswith("before maximum compactness")
     assert ("maximum compactness = after maximum compactness = end" in titles[1]
             and f"{t[-1]:.2f} Myr" in titles[1])
