@@ -176,21 +176,25 @@ def _f5_6(inp):
                        inp.table("reservoirs", "hmr_age_bins"))
 
 
-@register("5.7", "Mean ratio of the predicted sink formation time (t_clump eq. 5.1, t_core "
+@register("5.7", "Median ratio of the predicted sink formation time (t_clump eq. 5.1, t_core "
           "eq. 5.2, t_flow eq. 5.3) to the depletion time (eq. 5.4) against initial gas "
-          "density, for first-snapshot gas accreted later (t_flow: approaching gas only).")
+          "density, for first-snapshot gas accreted later (t_flow: receding gas counts as "
+          "infinite); particles per bin at the bottom, bins of fewer than "
+          f"{ch5.MIN_BIN_COUNT} particles masked.")
 def _f5_7(inp):
     return ch5.fig_5_7(inp.table("timescales", "timescale_bins"))
 
 
 @register("5.8", "Gas mass per initial density bin: all gas, and gas accreted within each "
-          "accretion window.")
+          "accretion window (windows longer than the run are dropped; one window ending "
+          "with the run takes their place).")
 def _f5_8(inp):
     return ch5.fig_5_8(inp.table("density_mass", "density_mass"))
 
 
 @register("5.9", "Star formation efficiency per free-fall time (eq. 5.5) against initial "
-          "density for the gas accreted within each window.")
+          "density for the gas accreted within each window, each normalised by the time "
+          "it covers (windows longer than the run dropped).")
 def _f5_9(inp):
     return ch5.fig_5_9(inp.table("density_mass", "density_mass"))
 
@@ -203,8 +207,8 @@ def _f6_1(inp):
     return ch6.fig_6_1(inp.table("totals", "totals"))
 
 
-@register("6.2", "Column density of gas in x-z (grey), sinks (dots) and cluster centres of "
-          "mass (open circles) at the last snapshot.")
+@register("6.2", "Column density of gas in x-z (grey), sinks (gold dots) and cluster "
+          "centres of mass (open red circles) at the last snapshot.")
 def _f6_2(inp):
     cl = inp.at_last_time(inp.table("cluster_table", "clusters"))
     return ch6.fig_6_2(inp.table("maps", "last_xz"), inp.last_sinks(), cl)
@@ -299,8 +303,8 @@ def _f6_12(inp):
 
 
 @register("6.13", "Sinks (grey), cluster centres of mass (red) and the direction of each "
-          "cluster's angular momentum projected on x-z, coloured by its magnitude, at the "
-          "last snapshot.")
+          "cluster's angular momentum projected on the plane holding its largest component "
+          "(named on the axes), coloured by its magnitude, at the last snapshot.")
 def _f6_13(inp):
     return ch6.fig_6_13(inp.last_sinks(), inp.at_last_time(inp.clusters()))
 
@@ -431,7 +435,8 @@ def _f7_3(inp):
 
 
 @register("7.4", "x-y and x-z maps at the first snapshot, maximum compactness and the last "
-          "snapshot of {what}{cmp}: their sinks (large dots) and their gas still to be "
+          "snapshot (the middle one when maximum compactness is the first or the last) "
+          "of {what}{cmp}: their sinks (large dots) and their gas still to be "
           "accreted (small dots) over a sample of the other gas (grey).")
 def _f7_4(inp):
     a = _assoc(inp)
