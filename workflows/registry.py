@@ -73,6 +73,10 @@ class Stage:
         return self.input_names if self.needs is None else self.needs
 
 
+# A stage's version is raised when what it computes changes for the same
+# inputs, so that cached results from older code are recomputed: trace 3
+# (late mergers), density_mass 2 (windows longer than the run dropped),
+# associations 3 (Fig. 7.4's middle epoch).
 _PRESINK = ("mass_bins", "r_min", "r_max", "n_r", "presink_lead", "softening", "gravity")
 _DENSITY = ("mu", "n_min", "n_max", "bins_per_decade")
 _FIGURE_DATA = ("gas_radius", "iso_densities", "iso_potentials", "n_reference_clusters",
@@ -85,7 +89,7 @@ STAGES = (
           compute=st.history),
     Stage("clusters", 2, params=("finder", "run.format"), run=st.clusters,
           needs=("history",)),
-    Stage("trace", 2, inputs=("clusters",), params=("tracing",), compute=st.trace),
+    Stage("trace", 3, inputs=("clusters",), params=("tracing",), compute=st.trace),
     Stage("potential_change", 1, inputs=("clusters",), compute=st.potential_change),
     Stage("totals", 1, inputs=("clusters",), compute=st.totals),
     Stage("sink_table", 1, inputs=("history", "trace"), params=("tables.mu",),
@@ -100,7 +104,7 @@ STAGES = (
           compute=st.presink),
     Stage("timescales", 1, inputs=("history",), params=(("tables", _DENSITY),),
           compute=st.timescales),
-    Stage("density_mass", 1, inputs=("history",),
+    Stage("density_mass", 2, inputs=("history",),
           params=(("tables", _DENSITY + ("accretion_windows",)),), compute=st.density_mass),
     Stage("figure_data", 1, inputs=(("sink_table", "cluster_table", "cluster_reservoirs"),),
           params=(("tables", _FIGURE_DATA),), compute=st.figure_data),
@@ -108,7 +112,7 @@ STAGES = (
           compute=st.maps),
     # keyed by the tracing configuration and the per-snapshot clusters (what
     # the trace key holds) rather than by the trace key
-    Stage("associations", 2, inputs=("clusters", "history"),
+    Stage("associations", 3, inputs=("clusters", "history"),
           params=("associations", "tracing"), compute=st.associations,
           needs=("history", "trace")),
 )
