@@ -321,7 +321,8 @@ def _cases(d):
         "timescales.t_depl": [((d.r + 1.0, 0.5), {})],
         "timescales.binned_ratios": [((d.ts_table,), dict(bins=np.geomspace(1.0, 1e4, 5)))],
         "timescales.density_mass_table": [((d.first, d.history), dict(
-            times=(0.1, 0.2), bins=np.geomspace(1.0, 1e4, 5)))],
+            times=(0.1, 0.2), bins=np.geomspace(1.0, 1e4, 5),
+            t_end=float(d.first.time) + 0.15))],
         "timescales.sfe_per_freefall": [((d.hr, d.hr * 3, 0.5, d.r), {})],
         "timescales.default_density_bins": [((), dict(n_min=1.0, n_max=1e5))],
         "sink_growth.growth_from_series": [((d.sink_snaps,), dict(m_total=100.0))],
