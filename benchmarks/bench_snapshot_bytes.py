@@ -63,9 +63,11 @@ def machine_info():
 
 
 # ---------------------------------------------------------------------- disk
-def _tiled(state, n):
+def tiled_state(state, n):
     """``state`` with its gas repeated cyclically to ``n`` particles (new ids),
-    the integrator memory arrays likewise."""
+    the integrator memory arrays likewise: the run's real columns, dtypes and
+    memory layout at a size where the file's fixed part is negligible (also
+    used by tests/test_restart_files.py)."""
     rows = np.arange(n) % state.n_gas
     big = state.copy()
     for name in ("pos", "vel", "mass", "u", "h", "rho"):
@@ -136,7 +138,7 @@ def disk(t_demo, folder, repeat=3):
     slopes, fixed = {}, {}
     sizes = {}
     for n in (100_000, 200_000):
-        big = _tiled(state, n)
+        big = tiled_state(state, n)
         for label, memory in (("lean", False), ("full", True)):
             sizes[label, n] = _write(folder, f"t{label}.h5", big, p, meta, events, memory)[0]
     for label in ("lean", "full"):

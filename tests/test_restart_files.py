@@ -25,6 +25,7 @@ analysis columns.  About 15 s of CPU.
 import json
 import os
 import shutil
+import sys
 
 import h5py
 import numpy as np
@@ -36,8 +37,14 @@ from refsolver import simulation as sim
 from refsolver.params import ParameterError, SimParams
 from refsolver.state import State
 from simphysics import HarmonicPhysics
+from test_simulation import ring                 # the same scenes as those tests
+from test_sink_run import clump
 from workflows.cache import load_table
 from workflows.cli import main
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                                "benchmarks"))
+from bench_snapshot_bytes import tiled_state  # noqa: E402  (the benchmark's own tiling)
 
 #: Gas and sink columns of an ordinary snapshot, with the bytes per row of
 #: each (float64 / int64; pos, vel and spin are 3-vectors).
@@ -61,15 +68,6 @@ def assert_same_state(a, b, memory=True):
 
 
 # ---------------------------------------------------------------- runs
-def ring(n=12):
-    """Circular orbits of different radii in a = -x (mixed timestep bins)."""
-    r = np.linspace(0.2, 2.0, n)
-    phi = np.linspace(0, 2 * np.pi, n, endpoint=False)
-    pos = np.c_[r * np.cos(phi), r * np.sin(phi), np.zeros(n)]
-    vel = np.c_[-r * np.sin(phi), r * np.cos(phi), np.zeros(n)]
-    return State(t=0.0, pos=pos, vel=vel, mass=1.0, u=1.0, h=0.02, id=np.arange(n) + 1)
-
-
 def ring_params(t_end=0.5, **kw):
     """Six outputs (0.1 apart) of the ring; individual bins."""
     base = {"output.dt_out": 0.1, "output.t_end": t_end, "integrator.dt_max": 0.05}
@@ -80,18 +78,6 @@ def ring_params(t_end=0.5, **kw):
 def ring_run(out, t_end=0.5, **kw):
     return sim.run(ring(), ring_params(t_end, **kw), out, physics=HarmonicPhysics(),
                    progress=False)
-
-
-def clump(n=400, seed=1):
-    """A cold rotating ball of 20 Msun in 0.3 pc that forms sinks by 0.5 Myr
-    (as in tests/test_sink_run.py)."""
-    rng = np.random.default_rng(seed)
-    r = 0.3 * rng.random(n) ** (1 / 3)
-    d = rng.normal(size=(n, 3))
-    pos = r[:, None] * d / np.linalg.norm(d, axis=1)[:, None]
-    vel = 0.05 * rng.normal(size=(n, 3)) + np.cross([0.0, 0.0, 0.3], pos)
-    return State(t=0.0, pos=pos, vel=vel, mass=20.0 / n, u=1e-4, h=0.05,
-                 id=np.arange(1, n + 1))
 
 
 def clump_params(**kw):
@@ -184,20 +170,6 @@ def test_pipeline_reads_lean_snapshots_as_before(sink_runs):
         pd.testing.assert_frame_equal(table, results["full"][name], obj=str(name))
 
 
-def _tiled(state, n):
-    """``state`` with its gas repeated cyclically to ``n`` particles (new ids),
-    the integrator memory arrays likewise: the run's real columns, dtypes and
-    memory layout at a size where the file's fixed part is negligible."""
-    rows = np.arange(n) % state.n_gas
-    big = state.copy()
-    for name in ("pos", "vel", "mass", "u", "h", "rho"):
-        setattr(big, name, getattr(state, name)[rows])
-    big.id = np.arange(1, n + 1, dtype=np.int64)
-    big.integrator = {k: (np.asarray(v)[rows] if k.startswith("g_") else v)
-                      for k, v in state.integrator.items()}
-    return big
-
-
 def test_bytes_per_particle_are_those_of_the_columns_kept(sink_runs, tmp_path):
     """On disk, a lean snapshot costs 88 bytes per gas particle (the seven
     columns kept), a restart file 88 plus the integrator memory's arrays,
@@ -218,7 +190,7 @@ def test_bytes_per_particle_are_those_of_the_columns_kept(sink_runs, tmp_path):
     assert kept == 88 and mem >= 200       # rkf2 + physics: 24 arrays, 272 B here
     sizes = {}
     for n in (10_000, 20_000):
-        big = _tiled(state, n)
+        big = tiled_state(state, n)
         for memory in (False, True):
             snap = sim.state_snapshot(big, params, index=meta["output_index"],
                                       problem=meta["problem"], energies=meta["energies"],
