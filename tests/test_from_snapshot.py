@@ -323,6 +323,31 @@ def test_perturb_displaces_by_the_stated_fraction_of_h(capsys, tmp_path):
     assert "--perturb applies to --from" in capsys.readouterr().err
 
 
+@needs[BLAST]
+def test_simulate_from_with_units_on_the_command_line(tmp_path, capsys):
+    # blast_00010 has no units (udist = umass = utime = 1): --units makes it
+    # the dimensionless run that units=DIMENSIONLESS gives in Python
+    from workflows.simulate_cmd import parse_units
+    assert parse_units("length=1 pc, mass=1 solMass,time=1 Myr") == DIMENSIONLESS
+    assert parse_units("length=2 pc,mass=1 Msun,velocity=1 km/s")["velocity"] == 1 * u.km / u.s
+    out = tmp_path / "blast"
+    ref = from_snapshot(BLAST, units=DIMENSIONLESS)
+    dt = ref.params.output.dt_out
+    assert main(["simulate", "--from", BLAST, "--units", "length=1 pc,mass=1 Msun,time=1 Myr",
+                 "--out", str(out), "--t-end", repr(dt), "--quiet"]) == 0
+    first = sim.load_state(sim.find_snapshots(out)[0][1])[0]
+    assert np.allclose(first.pos, ref.state.pos) and np.allclose(first.u, ref.state.u)
+    capsys.readouterr()
+    for bad, msg in (("length=1 parsec-ish", "length: expected a quantity"),
+                     ("size=1 pc", "KEY one of length")):
+        assert main(["simulate", "--from", BLAST, "--units", bad, "--out",
+                     str(tmp_path / "x")]) == 2
+        assert msg in capsys.readouterr().err
+    assert main(["simulate", "evrard", "--units", "length=1 pc", "--out",
+                 str(tmp_path / "y")]) == 2
+    assert "--units applies to --from" in capsys.readouterr().err
+
+
 # ------------------------------------------------------------------- slow
 @pytest.mark.slow
 @needs[CLUSTER]

@@ -41,6 +41,10 @@ def add_arguments(parser):
     parser.add_argument("--perturb", type=float, default=0.0, metavar="EPS",
                         help="with --from: displace the gas by EPS h x N(0, 1) per coordinate "
                              "(seeded by output.seed), for realisations of a chaotic run")
+    parser.add_argument("--units", default=None, metavar="KEY=Q,...",
+                        help="with --from: the file's units, replacing its own, e.g. "
+                             "'length=1 pc,mass=1 Msun,time=1 Myr' (time or velocity; "
+                             "needed for Phantom runs without units)")
     parser.add_argument("--out", required=True, help="output folder for the snapshots")
     parser.add_argument("--n", type=int, default=None,
                         help="number of gas particles (fresh runs; default: the problem's; "
@@ -191,10 +195,48 @@ def _fresh_from_file(args, layers, seed):
     for _, ov in layers:
         merged.update(ov)
     problem = from_snapshot(args.from_file, n=args.n, seed=seed,
-                            temperature=args.temperature, perturb=args.perturb, **merged)
+                            temperature=args.temperature, perturb=args.perturb,
+                            units=parse_units(args.units), **merged)
     print(f"simulate: {parameter_report(problem)}")
     return sim.run(problem, problem.params, args.out, progress=not args.quiet,
                    resume=args.resume, overwrite=args.overwrite)
+
+
+def parse_units(text):
+    """``--units 'length=1 pc,mass=1 Msun,time=1 Myr'`` -> a ``units=`` dict.
+
+    Parameters
+    ----------
+    text : str or None
+        Comma-separated ``key=quantity`` pairs, keys among length, mass,
+        time, velocity; quantities as astropy parses them.
+
+    Returns
+    -------
+    dict of astropy.units.Quantity, or None for None
+
+    Raises
+    ------
+    refsolver.simulation.RunError
+        A pair that does not parse, naming ``--units`` and the pair.
+    """
+    if text is None:
+        return None
+    import astropy.units as u
+    from refsolver import simulation as sim
+    out = {}
+    for item in filter(None, (x.strip() for x in text.split(","))):
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or key not in ("length", "mass", "time", "velocity"):
+            raise sim.RunError(f"--units: expected KEY=QUANTITY with KEY one of length, "
+                               f"mass, time, velocity; got {item!r}")
+        try:
+            out[key] = u.Quantity(value.strip())
+        except (TypeError, ValueError) as exc:
+            raise sim.RunError(f"--units: {key}: expected a quantity such as '1 pc'; got "
+                               f"{value.strip()!r} ({exc})") from None
+    return out
 
 
 def _check_choice(args):
@@ -205,6 +247,8 @@ def _check_choice(args):
         raise sim.RunError("--temperature applies to --from SNAPSHOT only")
     if args.perturb and args.from_file is None:
         raise sim.RunError("--perturb applies to --from SNAPSHOT only")
+    if args.units is not None and args.from_file is None:
+        raise sim.RunError("--units applies to --from SNAPSHOT only")
 
 
 def run(args) -> int:
