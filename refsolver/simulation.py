@@ -36,7 +36,8 @@ from .params import ParameterError, SimParams
 from .state import State
 
 __all__ = ["NoRestartState", "RestartState", "ResumePoint", "RunError", "RunResult",
-           "SimProgress", "check_problem", "find_resume_point", "find_runs",
+           "SimProgress", "check_problem", "find_resume_point", "find_runs", "run_origin",
+           "check_origin",
            "find_snapshots", "has_memory", "load_run", "load_state", "restart_paths",
            "restart_state", "run", "run_physics", "snapshot_name", "state_snapshot"]
 
@@ -402,7 +403,7 @@ PHYSICAL_FIELDS = ("id", "pos", "vel", "mass", "h", "u", "rho", "sink_id", "sink
 
 
 def state_snapshot(state: State, params: SimParams, *, index, problem=None,
-                   energies=None, memory=True) -> Snapshot:
+                   energies=None, memory=True, origin=None) -> Snapshot:
     """A `Snapshot` of ``state`` with the parameters (and integrator memory).
 
     Parameters
@@ -421,6 +422,10 @@ def state_snapshot(state: State, params: SimParams, *, index, problem=None,
         Include the integrator memory (a restart file, or a snapshot of
         ``output.restart_every``); False: an ordinary snapshot, the physical
         state only.
+    origin : dict, optional
+        Where the run's initial conditions came from (`run_origin`: the
+        snapshot of ``simulate --from`` and its options), as
+        ``meta["origin"]``.
 
     Returns
     -------
@@ -443,6 +448,8 @@ def state_snapshot(state: State, params: SimParams, *, index, problem=None,
     meta = {"code": CODE_NAME, "problem": problem, "output_index": int(index),
             "step": int(state.step), "params": params.to_dict(),
             "counters": {k: int(state.integrator.get(k, 0)) for k in RUN_COUNTERS}}
+    if origin:
+        meta["origin"] = dict(origin)
     if memory:
         scalars, columns = {}, {}
         for key, val in state.integrator.items():
@@ -659,8 +666,9 @@ class _Outputs:
     the previous one at the first output.
     """
 
-    def __init__(self, out_dir, params, *, problem, physics, energies, state_from=None):
-        self.out_dir, self.params = out_dir, params
+    def __init__(self, out_dir, params, *, problem, physics, energies, state_from=None,
+                 origin=None):
+        self.out_dir, self.params, self.origin = out_dir, params, origin
         self.problem, self.physics, self.energies = problem, physics, energies
         self.latest, self.previous = restart_paths(out_dir, params.output.prefix)
         # True while the latest restart file holds the last snapshot's state
@@ -678,7 +686,7 @@ class _Outputs:
         if self.energies and hasattr(self.physics, "energies"):
             en = self.physics.energies(state.copy())  # a copy: no side effects on the run
         every = self.params.output.restart_every
-        kw = dict(index=k, problem=self.problem, energies=en)
+        kw = dict(index=k, problem=self.problem, energies=en, origin=self.origin)
         path = os.path.join(self.out_dir, snapshot_name(self.params.output.prefix, k))
         full = first or (every > 0 and k % every == 0)
         if first:
@@ -764,6 +772,56 @@ def _requested_prefix(problem_or_state, params):
     return own.output.prefix if own is not None else None
 
 
+def run_origin(problem):
+    """Where a problem's initial conditions came from, for ``meta["origin"]``.
+
+    Parameters
+    ----------
+    problem : Problem, State, str or None
+        A problem of `refsolver.from_snapshot` carries ``info["source"]``
+        (the snapshot) and ``info["options"]``.
+
+    Returns
+    -------
+    dict or None
+        ``{"source": absolute path, "n", "seed", "perturb"}``; None for any
+        other problem.
+    """
+    info = getattr(problem, "info", None)
+    if not isinstance(info, dict) or not info.get("source"):
+        return None
+    opts = info.get("options") or {}
+    out = {"source": os.path.abspath(os.fspath(info["source"]))}
+    out.update({k: _py(opts[k]) for k in ("n", "seed", "perturb") if k in opts})
+    return out
+
+
+def check_origin(meta, origin, path):
+    """A continued run must be of the same initial file and options.
+
+    Parameters
+    ----------
+    meta : dict
+        The snapshot's metadata; its ``origin`` (`run_origin`) may be absent.
+    origin : dict or None
+        The origin of the run asked for; None matches any.
+    path : str
+        The snapshot, for the message.
+
+    Raises
+    ------
+    RunError
+        Both are known and differ.
+    """
+    stored = meta.get("origin")
+    if origin is None or stored is None or origin == stored:
+        return
+    raise RunError(f"{path} continues a run started from {stored}; this run starts "
+                   f"from {origin}: give another output folder, or overwrite=True",
+                   f"{path} continues a run started from {stored}; this run starts "
+                   f"from {origin}: give another --out, or --overwrite")
+
+
 def _resolve_start(problem_or_state, params, out_dir, restart, resume):
     """(state, params, problem name, restarted_from, state_from)."""
     if restart is not None and resume:
@@ -774,6 +832,7 @@ def _resolve_start(problem_or_state, params, out_dir, restart, resume):
         if point is not None:
             if isinstance(problem_or_state, str):
                 check_problem(point.meta, problem_or_state, point.path)
+            check_origin(point.meta, run_origin(problem_or_state), point.path)
             return (point.state, params or point.params, point.meta.get("problem"),
                     point.path, point.state_from)
     elif restart is not None:
@@ -971,8 +1030,11 @@ def run(problem_or_state=None, params: SimParams | None = None, out_dir=".", *,
             hook.attach(recorder)
     os.makedirs(out_dir, exist_ok=True)
     result = RunResult(state, params, restarted_from=restarted, state_from=state_from)
+    origin = run_origin(problem_or_state)
+    if restarted is not None:
+        origin = read_snapshot(restarted).meta.get("origin") or origin  # kept on continuing
     outputs = _Outputs(out_dir, params, problem=name, physics=physics, energies=energies,
-                       state_from=state_from)
+                       state_from=state_from, origin=origin)
     if restarted is None:
         old = [path for _, path in find_snapshots(out_dir, params.output.prefix)]
         stale = [path for path in restart_paths(out_dir, params.output.prefix)

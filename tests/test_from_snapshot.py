@@ -17,6 +17,8 @@ import time
 
 import numpy as np
 import pytest
+
+import clustertrace as ct
 import astropy.units as u
 from astropy import constants as const
 
@@ -295,6 +297,14 @@ def test_simulate_from_prints_the_origins_and_resumes(tmp_path, capsys):
     assert "1 snapshot(s) written" in capsys.readouterr().out
     state = sim.load_state(sim.find_snapshots(out)[-1][1])[0]
     assert state.n_gas == 300 and state.t == pytest.approx(2 * dt)
+    # every snapshot names its origin; a resume from other initial
+    # conditions (another file, or other options) is refused
+    origin = ct.open_snapshot(sim.find_snapshots(out)[-1][1]).meta["origin"]
+    assert origin == {"source": os.path.abspath(CLUSTER), "n": 300, "seed": 1, "perturb": 0.0}
+    assert main(args + ["--resume", "--t-end", repr(3 * dt), "--perturb", "1e-3"]) == 2
+    err = capsys.readouterr().err
+    assert "continues a run started from" in err and "--overwrite" in err
+    assert len(sim.find_snapshots(out)) == 3          # nothing written
     assert main(["simulate", "evrard", "--from", CLUSTER, "--out", str(out)]) == 2
     assert "either a problem name or --from" in capsys.readouterr().err
 
