@@ -614,6 +614,8 @@ def draw_figures(result, config=None, source=None, *, numbers=None, progress=Fal
         entries.append({"number": spec.number, "caption": caption, "path": path})
         bar.update(1, spec.number)
     key = key_numbers(result)
-    gallery = write_gallery(out, entries, key, skipped=skipped)
+    from .findings_report import compute_findings
+    findings = [f.to_dict() for f in compute_findings(result)]
+    gallery = write_gallery(out, entries, key, skipped=skipped, findings=findings)
     return {"gallery": gallery, "figures": entries, "skipped": skipped,
             "key_numbers": key, "seconds": time.perf_counter() - t0}

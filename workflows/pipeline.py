@@ -311,7 +311,9 @@ class Pipeline:
         Returns
         -------
         PipelineResult
-            Also written as the run record ``out/run.json``.
+            Also written as the run record ``out/run.json``; the findings
+            report ``out/findings.md`` (`workflows.findings_report`) is
+            written from its tables.
         """
         try:
             return self._run(stages, export)
@@ -339,6 +341,8 @@ class Pipeline:
         if export:
             from .export import export_tables
             export_tables(result)
+        from .findings_report import write_findings
+        write_findings(result)
         return result
 
 

@@ -1,0 +1,167 @@
+"""The findings report: ``OUT/findings.md`` from a run's stored tables (issue #18).
+
+`compute_findings` reads the tables each finding needs from a
+`workflows.result.PipelineResult` and calls the rule of
+`clustertrace.findings`; a finding whose table is missing (a stage skipped,
+e.g. no accretion history) is reported as not testable with the stage's
+reason.  `write_findings` writes the Markdown table atomically (a hidden
+temporary name, then ``os.replace``); the gallery shows the same rows
+(`figures.gallery.write_gallery`).  Called at the end of every pipeline run
+(`workflows.pipeline.Pipeline.run`), so ``clustertrace trace`` and
+``clustertrace demo`` both write it.
+"""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from clustertrace import findings as fd
+from clustertrace.core.atomic import atomic_path
+
+from .result import MissingInput
+
+__all__ = ["FINDINGS_FILE", "compute_findings", "findings_markdown", "write_findings"]
+
+#: The report's file name in the output folder.
+FINDINGS_FILE = "findings.md"
+
+
+def _final_at_end(res):
+    """Rows of the cluster table at the last time for the final clusters."""
+    cl = res.table("cluster_table", "clusters")
+    final = res.table("cluster_table", "final")
+    if not len(cl) or not len(final):
+        return cl.iloc[:0]
+    last = cl[np.isclose(cl["time"], cl["time"].max())]
+    return last[last["cluster_id"].isin(final["cluster_id"])]
+
+
+def _mergers_and_lifetimes(res):
+    life = res.trace_table("lifetimes")
+    events = res.trace_table("events")
+    mer = events[events["kind"] == "merger"]
+    counts = mer["cluster"].value_counts()
+    n_mer = life["cluster"].map(counts).fillna(0).to_numpy(float)
+    return life["peak_mass"].to_numpy(float), n_mer, life["lifetime"].to_numpy(float)
+
+
+def _run_times(res):
+    totals = res.table("totals", "totals")
+    t = totals["time"].to_numpy(float)
+    ks = np.flatnonzero(totals["n_sinks"].to_numpy() > 0)
+    return (t[ks[0]] if len(ks) else np.nan), float(t[-1])
+
+
+def _recipes(res):
+    """(key, section, statement, thunk) of every finding, in report order."""
+    def trend(key):
+        def go():
+            end = _final_at_end(res)
+            col = {"j_spec": "j_spec", "age_spread_trend": "sf_age_dispersion",
+                   "accretion_in_cluster": "f_acc_clustered"}[key]
+            return fd.mass_trend(key, end["m_sinks"], end[col])
+        return go
+
+    def merger_trend(key):
+        def go():
+            m, n_mer, life = _mergers_and_lifetimes(res)
+            return fd.mass_trend(key, m, n_mer if key == "mergers" else life)
+        return go
+
+    return [
+        ("cluster_onset", "6.1", lambda: fd.cluster_onset(res.table("totals", "totals"))),
+        ("clustered_plateau", "6.1",
+         lambda: fd.clustered_fraction_plateau(res.table("totals", "totals"))),
+        ("reservoir_extent", "6.4",
+         lambda: fd.reservoir_extent(res.table("cluster_reservoirs", "cluster_reservoirs"))),
+        ("sfe_ff", "5.4", lambda: fd.sfe_per_free_fall(res.table("density_mass",
+                                                                  "density_mass"))),
+        ("core_timescale", "5.3",
+         lambda: fd.core_timescale(res.table("timescales", "timescales"),
+                                   res.table("timescales", "timescale_bins"))),
+        ("sink_reservoir", "5.2", lambda: fd.sink_reservoir_scale(res.table("presink",
+                                                                            "profiles"))),
+        ("mergers", "6.6.3", merger_trend("mergers")),
+        ("lifetimes", "6.6.3", merger_trend("lifetimes")),
+        ("mass_radius", "6.6.5",
+         lambda: fd.mass_radius(_final_at_end(res)["m_sinks"], _final_at_end(res)["hmr_sinks"])),
+        ("j_spec", "6.6.6", trend("j_spec")),
+        ("angmom_directions", "6.6.7",
+         lambda: fd.angular_momentum_directions(_final_at_end(res)[["Lx", "Ly", "Lz"]]
+                                                .to_numpy(float))),
+        ("accretion_in_cluster", "6.7", trend("accretion_in_cluster")),
+        ("age_spread_trend", "6.8.2", trend("age_spread_trend")),
+        ("age_spread", "6.8.2",
+         lambda: fd.age_spread(res.table("cluster_table", "final"), *_run_times(res))),
+        ("association", "7",
+         lambda: fd.association_expansion(res.table("associations", "evidence"),
+                                          _run_times(res)[1])),
+    ]
+
+
+def compute_findings(result) -> list:
+    """Every finding of the report, measured on one run.
+
+    Parameters
+    ----------
+    result : workflows.result.PipelineResult
+
+    Returns
+    -------
+    list of clustertrace.findings.Finding
+        In report order; a finding whose input table is missing is
+        ``NOT_TESTABLE`` with the reason the table is missing.
+    """
+    rows = []
+    for key, section, thunk in _recipes(result):
+        try:
+            rows.append(thunk())
+        except (MissingInput, FileNotFoundError) as exc:
+            rows.append(fd.Finding(key, section, "(see the thesis section)", "-",
+                                   verdict=fd.NOT_TESTABLE,
+                                   reason=f"input table missing: {exc}"))
+    return rows
+
+
+def _cell(text):
+    return str(text).replace("|", "\\|").replace("\n", " ")
+
+
+def findings_markdown(rows, *, source="") -> str:
+    """The report as Markdown (a title, the counts of verdicts, one table row per finding).
+
+    Parameters
+    ----------
+    rows : list of clustertrace.findings.Finding
+    source : str
+        The run's source (shown under the title).
+    """
+    counts = {v: sum(r.verdict == v for r in rows)
+              for v in (fd.HOLDS, fd.DOES_NOT_HOLD, fd.NOT_TESTABLE)}
+    head = ["# Thesis findings tested on this run", "",
+            f"Source: `{source}`" if source else "", "",
+            "Computed from the pipeline's stored tables by `clustertrace.findings` "
+            "(rules and thresholds: docs/pipeline.md, \"The findings report\").", "",
+            "; ".join(f"{v}: {n}" for v, n in counts.items()), "",
+            "| finding (thesis) | section | measured on this run | value | uncertainty | "
+            "verdict | reason |", "|---|---|---|---|---|---|---|"]
+    body = [f"| {_cell(r.statement)} | {r.section} | {_cell(r.quantity)} | {_cell(r.value)} | "
+            f"{_cell(r.uncertainty)} | **{r.verdict}** | {_cell(r.reason)} |" for r in rows]
+    return "\n".join(head + body) + "\n"
+
+
+def write_findings(result, rows=None) -> str:
+    """Write ``result.out/findings.md`` atomically; return its path.
+
+    Parameters
+    ----------
+    result : workflows.result.PipelineResult
+    rows : list of Finding, optional
+        Already computed (default `compute_findings`).
+    """
+    rows = compute_findings(result) if rows is None else rows
+    path = os.path.join(result.out, FINDINGS_FILE)
+    with atomic_path(path, suffix=".md") as tmp, open(tmp, "w") as fh:
+        fh.write(findings_markdown(rows, source=result.source))
+    return path
