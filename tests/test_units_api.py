@@ -84,6 +84,23 @@ UNIT_FREE = {
     "diagnostics.SystemDiagnostics": _RESULT,
     "diagnostics.traced_systems": "a TraceResult and sink ids",
     "diagnostics.system_map_table": _TABLES + "; snapshot indices and a count",
+    "findings.Finding": _RESULT,
+    "findings.bootstrap_interval": "a generic sample and statistic; the interval is in the "
+                                   "statistic's unit",
+    "findings.spearman": "ranks only: any units",
+    "findings.rayleigh_test": "directions only: any unit of the vectors",
+    "findings.cluster_onset": _TABLES,
+    "findings.clustered_fraction_plateau": _TABLES,
+    "findings.reservoir_extent": _TABLES,
+    "findings.sfe_per_free_fall": _TABLES,
+    "findings.core_timescale": _TABLES,
+    "findings.mass_trend": "a key, masses [Msun] as plain numbers and a rank-only quantity "
+                           "(the rule uses mass ratios and ranks only)",
+    "findings.mass_radius": "masses [Msun] and radii [pc] as plain numbers; ranks only",
+    "findings.age_spread": _TABLES + "; times [Myr] read from the same tables",
+    "findings.angular_momentum_directions": "directions only: any unit of the vectors",
+    "findings.association_expansion": _TABLES + "; t_end [Myr] read from the same tables",
+    "findings.sink_reservoir_scale": _TABLES,
     "energies.TidalEnergy": _RESULT,
     "finder.ClusterResult": _RESULT,
     "history.AccretionHistory": "edited in parallel (history.py, #20); takes the accretion "
