@@ -107,6 +107,11 @@ SINK_MIN_COUNT = 10
 SINK_MIN_SPAN_DEX = 0.5
 
 
+def _count(n, word):
+    """``"1 cluster"``, ``"3 clusters"``."""
+    return f"{n} {word}" + ("" if n == 1 else "s")
+
+
 @dataclass
 class Finding:
     """One row of the findings report.
@@ -383,7 +388,7 @@ def reservoir_extent(cluster_reservoirs) -> Finding:
     how = "bootstrap 16-84 %" if len(r) >= 3 else "range over the clusters"
     verdict, why = _interval_verdict(lo, hi, RESERVOIR_MIN_RATIO, "ratio")
     return _row("reservoir_extent", "6.4", st, qty, verdict,
-                f"{len(r)} final clusters; {why} (far outside: >= {RESERVOIR_MIN_RATIO:g})",
+                f"{_count(len(r), 'final cluster')}; {why} (far outside: >= {RESERVOIR_MIN_RATIO:g})",
                 f"{med:.3g} (R_h at start {np.median(a.dropna()):.3g} pc)",
                 f"{lo:.3g} - {hi:.3g} ({how})")
 
@@ -497,15 +502,15 @@ def _trend(key, section, st, qty, mass, y, *, min_n, min_span):
     span = float(np.log10(mass.max() / mass.min())) if n else 0.0
     if n < min_n:
         return _row(key, section, st, qty, NOT_TESTABLE,
-                    f"{n} clusters: too few for a mass trend (needs {min_n})")
+                    f"{_count(n, 'cluster')}: too few for a mass trend (needs {min_n})")
     if span < min_span:
         return _row(key, section, st, qty, NOT_TESTABLE,
-                    f"{n} clusters spanning {span:.2g} dex in mass: too narrow (needs "
+                    f"{_count(n, 'cluster')} spanning {span:.2g} dex in mass: too narrow (needs "
                     f"{min_span:g} dex)")
     rho, p = spearman(mass, y)
     if not np.isfinite(rho):
         return _row(key, section, st, qty, NOT_TESTABLE,
-                    f"{n} clusters: the quantity is constant, no rank correlation")
+                    f"{_count(n, 'cluster')}: the quantity is constant, no rank correlation")
     lo, hi = bootstrap_interval((mass, y), _rho)
     value = f"Spearman rho = {rho:.2f}, p = {p:.2g} (N = {n}, {span:.2g} dex)"
     unc = f"rho {lo:.2f} - {hi:.2f} (bootstrap 16-84 %)"
@@ -515,7 +520,7 @@ def _trend(key, section, st, qty, mass, y, *, min_n, min_span):
         return _row(key, section, st, qty, DOES_NOT_HOLD,
                     f"negative at p < {ALPHA:g}: the opposite trend", value, unc)
     return _row(key, section, st, qty, DOES_NOT_HOLD,
-                f"no significant positive correlation (p >= {ALPHA:g}) with {n} clusters",
+                f"no significant positive correlation (p >= {ALPHA:g}) with {_count(n, 'cluster')}",
                 value, unc)
 
 
@@ -601,7 +606,7 @@ def age_spread(final, t_first_sink, t_end) -> Finding:
     if not len(d):
         return _row("age_spread", "6.8.2", st, qty, NOT_TESTABLE, "no final cluster")
     value = f"{d.max():.3g} Myr"
-    unc = f"{d.min():.3g} - {d.max():.3g} Myr (range over {len(d)} final clusters)"
+    unc = f"{d.min():.3g} - {d.max():.3g} Myr (range over {_count(len(d), 'final cluster')})"
     if d.max() >= AGE_SPREAD_THESIS:
         return _row("age_spread", "6.8.2", st, qty, HOLDS,
                     f">= {AGE_SPREAD_THESIS:g} Myr", value, unc)
@@ -634,7 +639,7 @@ def angular_momentum_directions(L) -> Finding:
     r, p, n = rayleigh_test(L)
     if n < ANGMOM_MIN_CLUSTERS:
         return _row("angmom_directions", "6.6.7", st, qty, NOT_TESTABLE,
-                    f"{n} vectors: too few for an isotropy test (needs {ANGMOM_MIN_CLUSTERS})",
+                    f"{_count(n, 'vector')}: too few for an isotropy test (needs {ANGMOM_MIN_CLUSTERS})",
                     _g(r, 2) if n else "-")
     v = np.asarray(L, dtype=float).reshape(-1, 3)
     v = v[np.linalg.norm(v, axis=1) > 0]
@@ -677,7 +682,7 @@ def association_expansion(evidence, t_end) -> Finding:
     if not seen.any():
         last = np.nanmax(tmin) if np.isfinite(tmin).any() else np.nan
         return _row("association", "7", st, qty, NOT_TESTABLE,
-                    f"{len(evidence)} systems; each reaches its maximum compactness less than "
+                    f"{_count(len(evidence), 'system')}; each reaches its maximum compactness less than "
                     f"{ASSOC_MIN_AFTER:g} Myr before the end ({t_end:.3g} Myr; latest "
                     f"{_g(last)}): no expansion can be seen")
     ev = evidence[seen]
