@@ -682,8 +682,8 @@ def association_expansion(evidence, t_end) -> Finding:
     if not seen.any():
         last = np.nanmax(tmin) if np.isfinite(tmin).any() else np.nan
         return _row("association", "7", st, qty, NOT_TESTABLE,
-                    f"{_count(len(evidence), 'system')}; each reaches its maximum compactness less than "
-                    f"{ASSOC_MIN_AFTER:g} Myr before the end ({t_end:.3g} Myr; latest "
+                    f"{_count(len(evidence), 'system')}; each reaches its maximum "
+                    f"compactness less than {ASSOC_MIN_AFTER:g} Myr before the end ({t_end:.3g} Myr; latest "
                     f"{_g(last)}): no expansion can be seen")
     ev = evidence[seen]
     ncand = int(ev["candidate"].astype(bool).sum())
