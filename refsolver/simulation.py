@@ -797,24 +797,31 @@ def run_origin(problem):
 
 
 def check_origin(meta, origin, path):
-    """A continued run must be of the same initial file and options.
+    """A continued run must be of the same initial file (and options, where given).
 
     Parameters
     ----------
     meta : dict
         The snapshot's metadata; its ``origin`` (`run_origin`) may be absent.
     origin : dict or None
-        The origin of the run asked for; None matches any.
+        The origin of the run asked for: ``source`` and, where the caller
+        asked for them, ``n`` and ``perturb``; a key that is None (not
+        asked for; a resume need not repeat the options) or absent is not
+        compared, nor is ``seed``.  None matches any run.
     path : str
         The snapshot, for the message.
 
     Raises
     ------
     RunError
-        Both are known and differ.
+        The file, or an option asked for, differs from the stored one.
     """
     stored = meta.get("origin")
-    if origin is None or stored is None or origin == stored:
+    if origin is None or stored is None:
+        return
+    asked = {k: v for k, v in origin.items() if k in ("source", "n", "perturb")
+             and v is not None and not (k == "perturb" and v == 0)}
+    if all(stored.get(k) == v for k, v in asked.items()):
         return
     raise RunError(f"{path} continues a run started from {stored}; this run starts "
                    f"from {origin}: give another output folder, or overwrite=True",

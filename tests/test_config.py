@@ -240,7 +240,8 @@ def test_the_stage_table_is_complete_and_ordered():
 def test_cache_keys_of_the_stage_table_are_the_earlier_ones():
     """The keys hash the same parts as before the stage table (so the caches
     of earlier runs stay valid): e.g. the sink table's key is
-    make_key(name, version, tables.mu, history key, trace key)."""
+    make_key(name, version, tables.mu, history key, trace key).  (Version 3
+    of associations: Fig. 7.4's epochs changed its tables, issue 18.)"""
     from workflows.cache import make_key
     cfg, inputs = Config(), _input_keys()
     st = registry.stage("sink_table")
@@ -254,7 +255,7 @@ def test_cache_keys_of_the_stage_table_are_the_earlier_ones():
                                    "key-of-cluster_reservoirs"))
     st = registry.stage("associations")
     assert registry.stage_key(st, cfg, inputs) == make_key(
-        "associations", 2, DEFAULTS["associations"], DEFAULTS["tracing"], ["k0", "k1"],
+        "associations", 3, DEFAULTS["associations"], DEFAULTS["tracing"], ["k0", "k1"],
         "key-of-history")
 
 

@@ -56,7 +56,10 @@ class PipelineResult:
 
     def trace_table(self, name) -> pd.DataFrame:
         """A table of the trace stage: ``events``, ``tracks``, ``lifetimes``, ``labels``,
-        ``budget`` or ``bridges`` (`clustertrace.tracing.TraceResult`)."""
+        ``budget`` or ``bridges`` (`clustertrace.tracing.TraceResult`); `MissingInput`
+        when the trace stage did not run."""
+        if self.trace_folder is None:
+            raise MissingInput("the trace stage did not run")
         return load_table(os.path.join(self.trace_folder, f"{name}.h5"))
 
     def manifest(self, stage) -> dict:

@@ -159,13 +159,11 @@ def _continue(args, layers, start):
     """Continue the run of snapshot ``start`` = (path, stored parameters, metadata);
     with ``--from``, of the same file and options (`refsolver.simulation.check_origin`)."""
     from refsolver import simulation as sim
-    from refsolver.params import SimParams
     path, snap_params, meta = start
     sim.check_problem(meta, _problem_name(args), path)
     if args.from_file is not None:
-        seed = _apply(SimParams(), layers).output.seed
         sim.check_origin(meta, {"source": os.path.abspath(args.from_file), "n": args.n,
-                                "seed": seed, "perturb": args.perturb}, path)
+                                "perturb": args.perturb}, path)
     params = _apply(snap_params, layers)
     return sim.run(None, params, args.out, restart=path, progress=not args.quiet)
 
