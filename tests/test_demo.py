@@ -63,6 +63,14 @@ def test_clusters_traced_with_the_scaled_threshold(demo):
     assert key["accretion history"].startswith("exact")
     assert key["traced clusters"] >= 1 and key["clusters at the end"] >= 1
     assert f"{sc['phi_bg']:.3g}" in stdout
+    # the final clusters' mass range and the first maximum compactness (issue 18)
+    rng_text = key["final cluster mass range (min - max) [Msun]"]
+    lo, hi = (float(x) for x in rng_text.split(" (")[0].split(" - "))
+    dex = float(rng_text.split("(")[1].split(" dex")[0])
+    assert 0 < lo <= hi and dex == pytest.approx(np.log10(hi / lo), abs=0.01)
+    assert "[demo] final cluster mass range (min - max) [Msun]: " + rng_text in stdout
+    first = key["first maximum compactness of a system [Myr]"]
+    assert 0 <= float(first.split(" ")[0]) <= s["simulation"]["t_end"] + 1e-9
 
 
 def test_phi_bg_read_off_the_potential_change_scatter():

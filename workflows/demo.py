@@ -355,6 +355,10 @@ def summary_lines(s) -> list:
         lines.append(f"[demo] most massive final cluster: "
                      f"{key['most massive final cluster: sink mass [Msun]']} Msun in "
                      f"{key['most massive final cluster: members']} sinks")
+    for name in ("final cluster mass range (min - max) [Msun]",
+                 "first maximum compactness of a system [Myr]"):
+        if name in key:
+            lines.append(f"[demo] {name}: {key[name]}")
     comp = s["stages_computed"]
     if "associations flagged" in key:
         shown = next((v for n, v in key.items() if "chapter 7" in n), "-")

@@ -489,7 +489,8 @@ _register_compared("7.12", "Tidal binding ratio (E_kin + E_tid) / |E_grav| (sphe
 
 # ---------------------------------------------------------------- key numbers
 def key_numbers(result: PipelineResult) -> dict:
-    """The gallery's table of key numbers (clusters, masses, mergers, age spreads)."""
+    """The gallery's table of key numbers (clusters, masses, mergers, age spreads,
+    the final clusters' mass range, the first maximum compactness of a system)."""
     s = result.series
     key = {"source": result.source, "snapshots": len(s),
            "time span [Myr]": f"{s['time'].iloc[0]:.4g} - {s['time'].iloc[-1]:.4g}"}
@@ -532,12 +533,21 @@ def key_numbers(result: PipelineResult) -> dict:
                     f"{top['sf_age_mean']:.3g}"
                 key["most massive final cluster: age spread (dispersion) [Myr]"] = \
                     f"{top['sf_age_dispersion']:.3g}"
+            m = final["m_sinks"].to_numpy(float)
+            key["final cluster mass range (min - max) [Msun]"] = \
+                f"{m.min():.4g} - {m.max():.4g} ({np.log10(m.max() / m.min()):.2f} dex)"
             spread = final["sf_age_dispersion"].to_numpy(float)
             if np.isfinite(spread).any():
                 key["age spread of final clusters (min - max) [Myr]"] = \
                     f"{np.nanmin(spread):.3g} - {np.nanmax(spread):.3g}"
     for kind, n in events["kind"].value_counts().items():
         key[f"events: {kind}"] = int(n)
+    if result.has("associations", "evidence"):
+        t_min = result.table("associations", "evidence")["t_min"].to_numpy(float)
+        if np.isfinite(t_min).any():
+            first = float(np.nanmin(t_min))
+            key["first maximum compactness of a system [Myr]"] = (
+                f"{first:.3g} ({s['time'].iloc[-1] - first:.3g} Myr before the end)")
     if result.has("associations", "choice"):
         row = result.table("associations", "choice").iloc[0]
         key["associations flagged"] = int(row["n_candidates"])
