@@ -331,6 +331,10 @@ def read_gadget(path, *, units=None, sink_type=5, hubble_scaling=None) -> Snapsh
                 "files": files, "sink_type": sink_type,
                 "h_convention": "h = SmoothingLength/2 (GADGET SmoothingLength is the "
                                 "kernel support radius)"}
+        for p in files:             # once per file: every member opens, all data stored
+            with (nullcontext(f) if p == path else h5py.File(p, "r")) as fp:
+                h5h.check_members(p, fp)
+                h5h.check_storage(p, fp)
         sets = {}
         for kind, t in (("gas", 0), ("sinks", sink_type)):
             sets[kind] = _open_type(files, U, kind, t, mtab, meta, opened={path: f})
@@ -390,8 +394,6 @@ def _open_type(files, U, kind, t, mtab, meta, opened=None):
             if p == files[0]:
                 declared_total = (_count(hd, "NumPart_Total", t)
                                   + (_count(hd, "NumPart_Total_HighWord", t) << 32))
-            h5h.check_members(p, f)
-            h5h.check_storage(p, f)
             g = f.get(grp)
             if not isinstance(g, h5py.Group):
                 counts.append(0)
