@@ -290,7 +290,8 @@ def cluster_onset(totals) -> Finding:
     ts, tc = t[ks[0]], t[kc[0]]
     dt = float(np.median(np.diff(t))) if len(t) > 1 else np.nan
     frac = (tc - ts) / (t[-1] - ts) if t[-1] > ts else np.nan
-    value = f"{tc - ts:.3g} Myr (first sink {ts:.3g}, first cluster {tc:.3g}; {_g(frac, 2)} of the run)"
+    value = (f"{tc - ts:.3g} Myr (first sink {ts:.3g}, first cluster {tc:.3g}; "
+             f"{_g(frac, 2)} of the run)")
     unc = f"+- {_g(dt)} Myr (snapshot spacing)"
     if kc[0] > ks[0]:
         return _row("cluster_onset", "6.1", st, qty, HOLDS,
@@ -331,7 +332,8 @@ def clustered_fraction_plateau(totals) -> Finding:
                     f"{PLATEAU_WINDOW:g} of plateau)")
     win = t >= t[-1] - PLATEAU_WINDOW - 1e-9
     ms = totals["m_sinks_total"].to_numpy(float)[win]
-    f = np.where(ms > 0, totals["m_clustered"].to_numpy(float)[win] / np.where(ms > 0, ms, 1), np.nan)
+    mc = totals["m_clustered"].to_numpy(float)[win]
+    f = np.where(ms > 0, mc / np.where(ms > 0, ms, 1), np.nan)
     f = f[np.isfinite(f)]
     if len(f) < PLATEAU_MIN_SNAPSHOTS:
         return _row("clustered_plateau", "6.1", st, qty, NOT_TESTABLE,
@@ -388,7 +390,8 @@ def reservoir_extent(cluster_reservoirs) -> Finding:
     how = "bootstrap 16-84 %" if len(r) >= 3 else "range over the clusters"
     verdict, why = _interval_verdict(lo, hi, RESERVOIR_MIN_RATIO, "ratio")
     return _row("reservoir_extent", "6.4", st, qty, verdict,
-                f"{_count(len(r), 'final cluster')}; {why} (far outside: >= {RESERVOIR_MIN_RATIO:g})",
+                f"{_count(len(r), 'final cluster')}; {why} "
+                f"(far outside: >= {RESERVOIR_MIN_RATIO:g})",
                 f"{med:.3g} (R_h at start {np.median(a.dropna()):.3g} pc)",
                 f"{lo:.3g} - {hi:.3g} ({how})")
 
@@ -639,7 +642,8 @@ def angular_momentum_directions(L) -> Finding:
     r, p, n = rayleigh_test(L)
     if n < ANGMOM_MIN_CLUSTERS:
         return _row("angmom_directions", "6.6.7", st, qty, NOT_TESTABLE,
-                    f"{_count(n, 'vector')}: too few for an isotropy test (needs {ANGMOM_MIN_CLUSTERS})",
+                    f"{_count(n, 'vector')}: too few for an isotropy test "
+                    f"(needs {ANGMOM_MIN_CLUSTERS})",
                     _g(r, 2) if n else "-")
     v = np.asarray(L, dtype=float).reshape(-1, 3)
     v = v[np.linalg.norm(v, axis=1) > 0]
@@ -683,8 +687,8 @@ def association_expansion(evidence, t_end) -> Finding:
         last = np.nanmax(tmin) if np.isfinite(tmin).any() else np.nan
         return _row("association", "7", st, qty, NOT_TESTABLE,
                     f"{_count(len(evidence), 'system')}; each reaches its maximum "
-                    f"compactness less than {ASSOC_MIN_AFTER:g} Myr before the end ({t_end:.3g} Myr; latest "
-                    f"{_g(last)}): no expansion can be seen")
+                    f"compactness less than {ASSOC_MIN_AFTER:g} Myr before the end "
+                    f"({t_end:.3g} Myr; latest {_g(last)}): no expansion can be seen")
     ev = evidence[seen]
     ncand = int(ev["candidate"].astype(bool).sum())
     ef = ev["expansion_factor"].to_numpy(float)

@@ -337,6 +337,28 @@ def _link(a: _Step, la, b: _Step, lb, direction):
     return mapping, info
 
 
+def _home(d, b: _Step, lb, together):
+    """Where the sinks of dormant cluster ``d`` are at step b (labels ``lb``).
+
+    Returns ``(home, by_b)``: the label of the cluster holding most of d's
+    sink mass still present (masses at d's last step; ties: the lower label)
+    if it holds at least ``together`` of it, else None; and {label: mass at
+    b of d's sinks in that cluster}.
+    """
+    _, ia, ib = np.intersect1d(d["ids"], b.ids, assume_unique=True, return_indices=True)
+    lab = lb[ib]
+    sel = lab >= 0
+    present = float(d["mass"][ia].sum())
+    if not sel.any() or present <= 0:
+        return None, {}
+    uniq, inv = np.unique(lab[sel], return_inverse=True)
+    by_a = np.bincount(inv, weights=d["mass"][ia][sel])
+    by_b = np.bincount(inv, weights=b.mass[ib][sel])
+    k = int(np.argmax(by_a))              # ties: the lower label (np.unique order)
+    home = int(uniq[k]) if by_a[k] >= together * present else None
+    return home, dict(zip(uniq.astype(int).tolist(), by_b.tolist()))
+
+
 def _bridge(dormant, b: _Step, lb, info, j, gap, together):
     """Clusters formed at step j that are a dormant cluster come back.
 
@@ -357,20 +379,11 @@ def _bridge(dormant, b: _Step, lb, info, j, gap, together):
         return {}
     desc, prog_mass = {}, {}
     for D, d in cands.items():
-        _, ia, ib = np.intersect1d(d["ids"], b.ids, assume_unique=True, return_indices=True)
-        lab = lb[ib]
-        sel = lab >= 0
-        present = float(d["mass"][ia].sum())
-        if not sel.any() or present <= 0:
-            continue
-        uniq, inv = np.unique(lab[sel], return_inverse=True)
-        by_a = np.bincount(inv, weights=d["mass"][ia][sel])
-        by_b = np.bincount(inv, weights=b.mass[ib][sel])
-        k = int(np.argmax(by_a))              # ties: the lower label (np.unique order)
-        if by_a[k] >= together * present:
-            desc[D] = int(uniq[k])
-        for B, m in zip(uniq.tolist(), by_b.tolist()):
-            prog_mass[(D, int(B))] = m
+        home, by_b = _home(d, b, lb, together)
+        if home is not None:
+            desc[D] = home
+        for B, m in by_b.items():
+            prog_mass[(D, B)] = m
     out = {}
     for B in sorted(new):
         ms = [(m, -D) for (D, BB), m in prog_mass.items() if BB == B]
@@ -396,16 +409,9 @@ def _late_mergers(dormant, b: _Step, lb, j, gap, together):
     for D, d in dormant.items():
         if j - d["last"] - 1 > gap:
             continue
-        _, ia, ib = np.intersect1d(d["ids"], b.ids, assume_unique=True, return_indices=True)
-        present = float(d["mass"][ia].sum())
-        sel = lb[ib] >= 0
-        if present <= 0 or not sel.any():
-            continue
-        uniq, inv = np.unique(lb[ib][sel], return_inverse=True)
-        by_a = np.bincount(inv, weights=d["mass"][ia][sel])
-        k = int(np.argmax(by_a))               # ties: the lower label
-        if by_a[k] >= together * present:
-            out[D] = (int(uniq[k]), d["last"])
+        home, _ = _home(d, b, lb, together)
+        if home is not None:
+            out[D] = (home, d["last"])
     return out
 
 

@@ -830,7 +830,8 @@ def check_origin(meta, origin, path):
 
 
 def _resolve_start(problem_or_state, params, out_dir, restart, resume):
-    """(state, params, problem name, restarted_from, state_from)."""
+    """(state, params, problem name, restarted_from, state_from, origin); the
+    origin (`run_origin`) is the stored one when the run continues."""
     if restart is not None and resume:
         raise RunError("give either restart=PATH or resume=True, not both",
                        "give either --restart SNAP or --resume, not both")
@@ -839,19 +840,20 @@ def _resolve_start(problem_or_state, params, out_dir, restart, resume):
         if point is not None:
             if isinstance(problem_or_state, str):
                 check_problem(point.meta, problem_or_state, point.path)
-            check_origin(point.meta, run_origin(problem_or_state), point.path)
+            origin = run_origin(problem_or_state)
+            check_origin(point.meta, origin, point.path)
             return (point.state, params or point.params, point.meta.get("problem"),
-                    point.path, point.state_from)
+                    point.path, point.state_from, point.meta.get("origin") or origin)
     elif restart is not None:
         exact = restart_state(restart)
         return (exact.state, params or exact.params, exact.meta.get("problem"), exact.path,
-                exact.source)
+                exact.source, exact.meta.get("origin"))
     if problem_or_state is None:
         raise RunError("nothing to run: give a problem (name or Problem), a State, or "
                        "restart=PATH" + (f" (no snapshot to resume in {out_dir})"
                                          if resume else ""))
     if isinstance(problem_or_state, State):
-        return problem_or_state.copy(), params or SimParams(), None, None, None
+        return problem_or_state.copy(), params or SimParams(), None, None, None, None
     if isinstance(problem_or_state, str):
         from .problems import make_problem  # lazy: optional module
         seed = params.output.seed if params is not None else SimParams().output.seed
@@ -860,7 +862,7 @@ def _resolve_start(problem_or_state, params, out_dir, restart, resume):
         raise RunError("problem_or_state must be a problem name, a Problem (with .state, "
                        f".params, .name) or a State, got {type(problem_or_state).__name__}")
     return (problem_or_state.state.copy(), params or problem_or_state.params,
-            getattr(problem_or_state, "name", None), None, None)
+            getattr(problem_or_state, "name", None), None, None, run_origin(problem_or_state))
 
 
 def _make_physics(physics, params):
@@ -1023,7 +1025,7 @@ def run(problem_or_state=None, params: SimParams | None = None, out_dir=".", *,
     """
     wall0 = time.perf_counter()
     out_dir = os.fspath(out_dir)
-    state, params, name, restarted, state_from = _resolve_start(
+    state, params, name, restarted, state_from, origin = _resolve_start(
         problem_or_state, params, out_dir, restart, resume)
     k0, k_end = _output_grid(params, state.t)
     physics = _make_physics(physics, params)
@@ -1037,9 +1039,6 @@ def run(problem_or_state=None, params: SimParams | None = None, out_dir=".", *,
             hook.attach(recorder)
     os.makedirs(out_dir, exist_ok=True)
     result = RunResult(state, params, restarted_from=restarted, state_from=state_from)
-    origin = run_origin(problem_or_state)
-    if restarted is not None:
-        origin = read_snapshot(restarted).meta.get("origin") or origin  # kept on continuing
     outputs = _Outputs(out_dir, params, problem=name, physics=physics, energies=energies,
                        state_from=state_from, origin=origin)
     if restarted is None:

@@ -96,7 +96,7 @@ def trace_steps(series_times):
 
 
 def measure_run(path, *, phi_bg, label, t_ff=None, at=(1.5, 2.0), progress=None,
-                trace_step=1):
+                trace_step=1, series=None):
     """Everything `compare` reports about one run.
 
     Parameters
@@ -116,6 +116,8 @@ def measure_run(path, *, phi_bg, label, t_ff=None, at=(1.5, 2.0), progress=None,
     trace_step : int
         Trace every ``trace_step``-th snapshot, counted back from the last
         (`trace_steps`); sinks against time use every snapshot.
+    series : clustertrace.core.snapshot.SnapshotSeries, optional
+        ``path`` already opened (default: opened here).
 
     Returns
     -------
@@ -133,7 +135,7 @@ def measure_run(path, *, phi_bg, label, t_ff=None, at=(1.5, 2.0), progress=None,
     import numpy as np
 
     say = progress or (lambda msg: None)
-    series = open_series(path)
+    series = open_series(path) if series is None else series
     say(f"{label}: {len(series)} snapshots, sinks against time")
     growth = growth_from_series(series)
     files = _sinkfiles(path)
@@ -200,11 +202,12 @@ def run(args) -> int:
                                                                     flush=True))
     os.makedirs(args.out, exist_ok=True)
     from clustertrace.io import open_series
-    steps = trace_steps([open_series(p).times for p in args.runs])
+    opened = [open_series(p) for p in args.runs]
+    steps = trace_steps([s.times for s in opened])
     results = {}
-    for path, label, step in zip(args.runs, labels, steps):
+    for path, series, label, step in zip(args.runs, opened, labels, steps):
         r = measure_run(path, phi_bg=args.phi_bg, label=label, t_ff=args.t_ff, at=at,
-                        progress=say, trace_step=step)
+                        progress=say, trace_step=step, series=series)
         results[label] = r
         write_ecsv(r["growth"], os.path.join(args.out, f"growth_{label}.ecsv"))
         if r["growth_sinkfile"] is not None:

@@ -54,10 +54,18 @@ def _run_times(res):
 
 
 def _recipes(res):
-    """(key, section, statement, thunk) of every finding, in report order."""
+    """(key, section, thunk) of every finding, in report order."""
+    memo = {}
+
+    def final_at_end():
+        # the final clusters' rows, read once for the six findings that use them
+        if "end" not in memo:
+            memo["end"] = _final_at_end(res)
+        return memo["end"]
+
     def trend(key):
         def go():
-            end = _final_at_end(res)
+            end = final_at_end()
             col = {"j_spec": "j_spec", "age_spread_trend": "sf_age_dispersion",
                    "accretion_in_cluster": "f_acc_clustered"}[key]
             return fd.mass_trend(key, end["m_sinks"], end[col])
@@ -85,10 +93,10 @@ def _recipes(res):
         ("mergers", "6.6.3", merger_trend("mergers")),
         ("lifetimes", "6.6.3", merger_trend("lifetimes")),
         ("mass_radius", "6.6.5",
-         lambda: fd.mass_radius(_final_at_end(res)["m_sinks"], _final_at_end(res)["hmr_sinks"])),
+         lambda: fd.mass_radius(final_at_end()["m_sinks"], final_at_end()["hmr_sinks"])),
         ("j_spec", "6.6.6", trend("j_spec")),
         ("angmom_directions", "6.6.7",
-         lambda: fd.angular_momentum_directions(_final_at_end(res)[["Lx", "Ly", "Lz"]]
+         lambda: fd.angular_momentum_directions(final_at_end()[["Lx", "Ly", "Lz"]]
                                                 .to_numpy(float))),
         ("accretion_in_cluster", "6.7", trend("accretion_in_cluster")),
         ("age_spread_trend", "6.8.2", trend("age_spread_trend")),

@@ -14,9 +14,10 @@ difference between a few seconds and under one.
 
 Only simple cases are handled: numeric scalars and arrays, and scalar
 strings (fixed- or variable-length; a variable-length one only after its
-global heap has been checked, `clustertrace.io.hdf5_vlen`).  Anything else (a missing attribute where one is
-required, another type, an empty dataspace, a link that is not a group)
-raises `Unsupported`, and the caller falls back to the ordinary reader, which
+global heap has been checked, `clustertrace.io.hdf5_vlen`).  Anything else
+(a missing attribute where one is required, another type, an empty
+dataspace, a link that is not a group) raises `Unsupported`, and the caller
+falls back to the ordinary reader, which
 gives the value or the error message it always gave.  A value returned here is
 the one the high-level API would give, converted the way the readers convert
 it (``float(...)``, ``int(...)``).
@@ -125,23 +126,26 @@ def check_storage(path, f):
         The open file; every dataset is visited once (no data are read).
     """
     size = os.path.getsize(path)
-    spans = []
-
-    def visit(name, obj):
-        if not isinstance(obj, h5py.Dataset) or not obj.shape or 0 in obj.shape:
-            return
-        dsid = obj.id
-        layout = dsid.get_create_plist().get_layout()
+    spans, names = [], []
+    # the low-level visit and opens: a tenth of the cost of h5py's visititems
+    h5o.visit(f.id, names.append)           # append returns None: go on
+    for bname in names:
+        name = bname.decode("utf-8", "surrogateescape")
+        oid = h5o.open(f.id, bname)
+        if not isinstance(oid, h5d.DatasetID) or not oid.shape or 0 in oid.shape:
+            continue
+        dcpl = oid.get_create_plist()
+        layout = dcpl.get_layout()
         if layout == h5d.CHUNKED:
-            want = int(np.prod([-(-n // c) for n, c in zip(obj.shape, obj.chunks)]))
-            have = dsid.get_num_chunks()
+            want = int(np.prod([-(-n // c) for n, c in zip(oid.shape, dcpl.get_chunk())]))
+            have = oid.get_num_chunks()
             if have != want:
                 raise SnapshotError(path, f"/{name}", f"{want} stored chunks (the whole "
                                     f"dataset); the chunk index finds {have} (a damaged "
                                     "index: the rest would read as zeros)")
         elif layout == h5d.CONTIGUOUS:
             try:
-                off, nbytes = dsid.get_offset(), dsid.get_storage_size()
+                off, nbytes = oid.get_offset(), oid.get_storage_size()
             except (RuntimeError, OSError, ValueError) as exc:
                 raise SnapshotError(path, f"/{name}", "a dataset whose data address can be "
                                     f"read; {exc}") from exc
@@ -151,7 +155,6 @@ def check_storage(path, f):
                                     f"{off} (a damaged address?)")
             spans.append((off, off + nbytes, name))
 
-    f.visititems(visit)
     spans.sort()
     for (a0, a1, na), (b0, b1, nb) in zip(spans, spans[1:]):
         if b0 < a1:
@@ -255,6 +258,16 @@ def nonstandard_type(tid):
                     f"{tid.get_precision()} bits at offset {tid.get_offset()} (a damaged "
                     "datatype message?)")
     return None
+
+
+def dataset_types(grp):
+    """``[(name, TypeID)]`` of the datasets of ``grp``, for `check_types`."""
+    out = []
+    for k in grp:
+        oid = h5o.open(grp.id, k.encode("utf-8", "surrogateescape"))
+        if isinstance(oid, h5d.DatasetID):
+            out.append((k, oid.get_type()))
+    return out
 
 
 def check_types(path, where, items):

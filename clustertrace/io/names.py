@@ -3,12 +3,12 @@ maps to our columns (issue 17).
 
 A damaged name must not make a column disappear: a reader that does not find
 ``Density`` would otherwise read a file without ``rho`` (and expose the
-damaged dataset as ``raw_Dcnsity``).  Two kinds of damage are recognised:
+damaged dataset as ``raw_Dansity``).  Three kinds of damage are recognised:
 
 * a name that is not printable text (control characters, bytes that are not
   UTF-8): no code writes such names;
 * a name that is one flipped bit away from a name the reader knows and that
-  is absent (``Dcnsity`` for ``Density``, ``sp)nx`` for ``spinx``).  Of the
+  is absent (``Dansity`` for ``Density``, ``sp)nx`` for ``spinx``).  Of the
   names of one group, two that differ in one bit are always one damaged
   copy of the other: no code writes both of a known name and such a
   neighbour;

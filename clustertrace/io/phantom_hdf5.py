@@ -24,7 +24,8 @@ import numpy as np
 from ..core.errors import FormatError, SnapshotError
 from ..core.snapshot import ParticleSet, Snapshot
 from .fortran import CGSUnits
-from .hdf5_header import check_members, check_storage, check_types, read_all, guarded, guarded_loader, starts_like_hdf5
+from .hdf5_header import (check_members, check_storage, check_types, dataset_types, guarded,
+                          guarded_loader, read_all, starts_like_hdf5)
 from .names import check_names
 from .registry import Format, open_hdf5, register
 
@@ -108,7 +109,7 @@ def read_phantom_hdf5(path, *, units=None) -> Snapshot:
         check_names(path, "/particles", list(pg), GAS_NAMES)
         check_members(path, hd)
         check_members(path, pg)
-        check_types(path, "/particles", _types(pg))
+        check_types(path, "/particles", dataset_types(pg))
         if units is not None:
             U = CGSUnits.from_user(units, path)
         else:
@@ -186,7 +187,7 @@ def read_phantom_hdf5(path, *, units=None) -> Snapshot:
         if sg is not None and len(sg):
             check_names(path, "/sinks", list(sg), {ds for ds, _ in _SINKS.values()})
             check_members(path, sg)
-            check_types(path, "/sinks", _types(sg))
+            check_types(path, "/sinks", dataset_types(sg))
             sx = _dset(sg, "xyz")
             if sx is None:
                 raise SnapshotError(path, "/sinks/xyz", "sink positions; missing "
@@ -234,11 +235,6 @@ def read_phantom_hdf5(path, *, units=None) -> Snapshot:
     sinks = ParticleSet("sinks", ns, list(splan), loader=_Loader(ctx, splan), source=path)
     return Snapshot(time, gas, sinks, units=U.describe(), meta=meta, path=path,
                     format=FORMAT_NAME)
-
-
-def _types(grp):
-    """(name, datatype) of the datasets of ``grp``."""
-    return [(k, grp[k].id.get_type()) for k in grp if isinstance(grp[k], h5py.Dataset)]
 
 
 def _full_dump(fileident):

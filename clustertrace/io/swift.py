@@ -35,7 +35,7 @@ from ..core.errors import FormatError, SnapshotError
 from ..core.snapshot import ParticleSet, Snapshot
 from .fortran import CGSUnits
 from .gadget import is_swift
-from .hdf5_header import (check_members, check_storage, check_types, guarded,
+from .hdf5_header import (check_members, check_storage, check_types, dataset_types, guarded,
                           guarded_loader, read_all, starts_like_hdf5)
 from .registry import Format, open_hdf5, register
 from .names import check_names
@@ -197,8 +197,7 @@ def _open_type(f, path, kind, t, base, gamma, user):
         return ParticleSet(kind, 0, source=path)
     check_names(path, f"/{grp}", list(g), KNOWN_NAMES)
     check_members(path, g)
-    check_types(path, f"/{grp}", [(k, g[k].id.get_type()) for k in g
-                                  if isinstance(g[k], h5py.Dataset)])
+    check_types(path, f"/{grp}", dataset_types(g))
     if "Coordinates" not in g:
         raise SnapshotError(path, f"/{grp}/Coordinates", "particle positions; missing")
     n = g["Coordinates"].shape[0]
