@@ -101,6 +101,17 @@ UNIT_FREE = {
     "findings.angular_momentum_directions": "directions only: any unit of the vectors",
     "findings.association_expansion": _TABLES + "; t_end [Myr] read from the same tables",
     "findings.sink_reservoir_scale": _TABLES,
+    "findings.low_density_flow": _TABLES,
+    "findings.accretion_densities": _TABLES,
+    "findings.tidal_unbinding": _TABLES,
+    "findings.sink_formation_mass": _TABLES + "; r_acc [pc] and mass_bins [Msun] read from "
+                                    "the same tables' attrs",
+    "findings.shock_velocity": _TABLES + " (v_y in km/s, as the map table stores it)",
+    "findings.continuous_accretion": _TABLES + "; t_end [Myr] read from the same tables",
+    "findings.cluster_count": "a table of traced clusters: only its length counts",
+    "findings.density_slope": _TABLES + "; a dimensionless log-log slope",
+    "findings.merger_age_spread": "age dispersions [Myr] and merger counts as plain numbers; "
+                                  "ranks only",
     "energies.TidalEnergy": _RESULT,
     "finder.ClusterResult": _RESULT,
     "history.AccretionHistory": "edited in parallel (history.py, #20); takes the accretion "
@@ -281,6 +292,8 @@ def _cases(d):
                                                                     epsilon=0.04))],
         "potentials.potential_change_scatter": [((d.change,), dict(bins=np.geomspace(
             1e9, 1e13, 7)))],
+        "findings.box_edge_distance": [((p, p.min(axis=0) - 0.5,
+                                         tuple(float(x) for x in p.max(axis=0) + 0.5)), {})],
         "properties.centre_of_mass": [((p, m), {})],
         "properties.half_mass_radius": [((p, m), dict(centre=(0.1, 0.2, 0.0))),
                                         ((None, m), dict(radii=np.linalg.norm(p, axis=1)))],

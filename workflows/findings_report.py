@@ -4,8 +4,12 @@
 `workflows.result.PipelineResult` and calls the rule of
 `clustertrace.findings`; a finding whose table is missing (a stage skipped,
 e.g. no accretion history) is reported as not testable with the stage's
-reason.  `write_findings` writes the Markdown table atomically (a hidden
-temporary name, then ``os.replace``); the gallery shows the same rows
+reason.  One input is not a stage table: the box-edge check of the reservoir
+finding reads the first snapshot's gas positions (`_reservoir_edge`), since
+no stage stores the extent of the gas; if that file cannot be read, the
+reservoir finding is not testable and says why.  `write_findings` writes
+the Markdown table atomically (a hidden temporary name, then
+``os.replace``); the gallery shows the same rows
 (`figures.gallery.write_gallery`).  Called at the end of every pipeline run
 (`workflows.pipeline.Pipeline.run`), so ``clustertrace trace`` and
 ``clustertrace demo`` both write it.
@@ -18,6 +22,7 @@ import numpy as np
 
 from clustertrace import findings as fd
 from clustertrace.core.atomic import atomic_path
+from clustertrace.core.errors import ClustertraceError
 
 from .result import MissingInput
 
@@ -46,6 +51,85 @@ def _mergers_and_lifetimes(res):
     return life["peak_mass"].to_numpy(float), n_mer, life["lifetime"].to_numpy(float)
 
 
+def _merger_counts(res, cluster_ids):
+    """Mergers in the history of each cluster: every merger event of the cluster
+    or of any cluster merged into it, recursively (trace ``events``)."""
+    events = res.trace_table("events")
+    mer = events[events["kind"] == "merger"]
+    into = {}
+    for parent, child in zip(mer["cluster"].to_numpy(), mer["other"].to_numpy()):
+        if int(child) >= 0:
+            into.setdefault(int(parent), []).append(int(child))
+    out = []
+    for cid in cluster_ids:
+        seen, todo, n = {int(cid)}, [int(cid)], 0
+        while todo:
+            for child in into.get(todo.pop(), []):
+                n += 1
+                if child not in seen:
+                    seen.add(child)
+                    todo.append(child)
+        out.append(n)
+    return np.asarray(out, dtype=float)
+
+
+def _reservoir_edge(res):
+    """How close the final clusters' reservoirs come to the edge of the gas at
+    the first snapshot (`clustertrace.findings.box_edge_distance`), or why it
+    cannot be measured.
+
+    The reservoir at the first snapshot is what ``cluster_reservoirs`` holds
+    there: the member sinks already formed and all gas still to be accreted
+    by them (history ``accretion``); its positions and the box (the range of
+    the live gas positions) come from the first snapshot itself, which no
+    stage table stores.
+    """
+    from clustertrace.io import open_snapshot
+    from .series_view import view_snapshot
+    try:
+        members = res.table("cluster_table", "members")
+        acc = res.table("history", "accretion")
+        sink_ids = res.table("history", "sink_ids") if res.has("history", "sink_ids") else None
+    except (MissingInput, FileNotFoundError) as exc:
+        return f"input table missing: {exc}"
+    if not len(members):
+        return "no final cluster"
+    ids = members["sink_id"].to_numpy(np.int64)
+    t0 = float(res.series["time"].iloc[0])
+    path = str(res.series["path"].iloc[0])
+    take = acc["sink_id"].isin(ids).to_numpy() & (acc["time"].to_numpy(float) > t0)
+    gas_ids = np.unique(acc["gas_id"].to_numpy(np.int64)[take])
+    fmt = (res.config.get("run") or {}).get("format") or None
+    try:
+        snap = open_snapshot(path, format=fmt)
+        rows0 = None if sink_ids is None else \
+            sink_ids[sink_ids["snapshot"] == 0].sort_values("row")["sink_id"].to_numpy(np.int64)
+        snap = view_snapshot(snap, sink_ids=rows0 if rows0 is not None and len(rows0) else None)
+        gas = snap.gas
+        if not len(gas):
+            return "the first snapshot has no gas"
+        pos = np.asarray(gas["pos"], dtype=float)
+        gid = np.asarray(gas["id"], dtype=np.int64)
+        sinks = snap.sinks
+        spos = np.asarray(sinks["pos"], dtype=float)[
+            np.isin(np.asarray(sinks["id"], dtype=np.int64), ids)] if len(sinks) else \
+            np.zeros((0, 3))
+    except (ClustertraceError, OSError, KeyError, ValueError) as exc:
+        return f"the first snapshot {path} cannot be read: {exc}"
+    lo, hi = pos.min(axis=0), pos.max(axis=0)
+    pts = np.concatenate([pos[np.isin(gid, gas_ids)], spos.reshape(-1, 3)])
+    del pos, gid
+    gas.release()
+    return fd.box_edge_distance(pts, lo, hi)
+
+
+def _presink_groups(res):
+    b = res.table("presink", "bins_mass")
+    bins = b.attrs.get("mass_bins") or (res.config.get("tables") or {}).get("mass_bins") \
+        or [100.0, 300.0, 1000.0]
+    return float(b.attrs.get("r_acc", np.nan)), bins
+
+
 def _run_times(res):
     totals = res.table("totals", "totals")
     t = totals["time"].to_numpy(float)
@@ -58,7 +142,7 @@ def _recipes(res):
     memo = {}
 
     def final_at_end():
-        # the final clusters' rows, read once for the six findings that use them
+        # the final clusters' rows, read once for the findings that use them
         if "end" not in memo:
             memo["end"] = _final_at_end(res)
         return memo["end"]
@@ -81,15 +165,31 @@ def _recipes(res):
         ("cluster_onset", "6.1", lambda: fd.cluster_onset(res.table("totals", "totals"))),
         ("clustered_plateau", "6.1",
          lambda: fd.clustered_fraction_plateau(res.table("totals", "totals"))),
+        ("cluster_count", "8.1", lambda: fd.cluster_count(res.trace_table("lifetimes"))),
         ("reservoir_extent", "6.4",
-         lambda: fd.reservoir_extent(res.table("cluster_reservoirs", "cluster_reservoirs"))),
+         lambda: fd.reservoir_extent(res.table("cluster_reservoirs", "cluster_reservoirs"),
+                                     _reservoir_edge(res))),
+        ("shock_velocity", "5.1.1", lambda: fd.shock_velocity(res.table("maps", "t0_xy"))),
         ("sfe_ff", "5.4", lambda: fd.sfe_per_free_fall(res.table("density_mass",
                                                                   "density_mass"))),
+        ("accretion_densities", "5.4",
+         lambda: fd.accretion_densities(res.table("density_mass", "density_mass"))),
         ("core_timescale", "5.3",
          lambda: fd.core_timescale(res.table("timescales", "timescales"),
                                    res.table("timescales", "timescale_bins"))),
+        ("low_density_flow", "5.3",
+         lambda: fd.low_density_flow(res.table("timescales", "timescales"),
+                                     res.table("timescales", "timescale_bins"))),
         ("sink_reservoir", "5.2", lambda: fd.sink_reservoir_scale(res.table("presink",
                                                                             "profiles"))),
+        ("sink_formation", "5.2.1",
+         lambda: fd.sink_formation_mass(res.table("presink", "profiles"),
+                                        *_presink_groups(res))),
+        ("continuous_accretion", "8.1",
+         lambda: fd.continuous_accretion(res.table("history", "accretion"),
+                                         _run_times(res)[1])),
+        ("density_slope", "6.6.2",
+         lambda: fd.density_slope(res.table("figure_data", "profiles_6_8"))),
         ("mergers", "6.6.3", merger_trend("mergers")),
         ("lifetimes", "6.6.3", merger_trend("lifetimes")),
         ("mass_radius", "6.6.5",
@@ -102,9 +202,15 @@ def _recipes(res):
         ("age_spread_trend", "6.8.2", trend("age_spread_trend")),
         ("age_spread", "6.8.2",
          lambda: fd.age_spread(res.table("cluster_table", "final"), *_run_times(res))),
+        ("merger_age_spread", "6.8",
+         lambda: fd.merger_age_spread(final_at_end()["sf_age_dispersion"],
+                                      _merger_counts(res, final_at_end()["cluster_id"]))),
         ("association", "7",
          lambda: fd.association_expansion(res.table("associations", "evidence"),
                                           _run_times(res)[1])),
+        ("tidal_unbinding", "7.7",
+         lambda: fd.tidal_unbinding(res.table("associations", "systems"),
+                                    res.table("associations", "choice"))),
     ]
 
 
