@@ -130,6 +130,10 @@ class Integrator:
             raise ParameterError(f"integrator.limiter must be an integer in 0..max_bins-1 "
                                  f"(levels; 0 = off), got {ip.limiter!r}")
         self.limiter = int(ip.limiter) if self.individual else 0
+        if ip.refresh not in ("local", "full"):
+            raise ParameterError(f"integrator.refresh must be 'local' or 'full', "
+                                 f"got {ip.refresh!r}")
+        self.refresh = ip.refresh
         self.box = None if params.hydro.box is None else np.asarray(params.hydro.box, float)
         self.sink_h = float(params.gravity.sink_softening)
         self._wrap = getattr(physics, "wrap", None)
@@ -566,6 +570,8 @@ class Integrator:
             return
         before = (state.n_gas, state.sink_pos.copy(), state.sink_vel.copy(),
                   state.sink_mass.copy())
+        gas_before = (state.pos, state.mass, state.h)  # replaced, not changed, by removals
+        kept = np.arange(state.n_gas)
         modified = False
         for hook in hooks:
             hook(state, d, state.t)
@@ -573,17 +579,35 @@ class Integrator:
             modified |= bool(ops)
             for op, arg in ops:
                 reindex_derivs(d, op, arg)
+                if op == "gas":
+                    kept = kept[arg]
         if not modified:
             n0, p0, v0, m0 = before
             modified = (state.n_gas != n0 or not np.array_equal(state.sink_pos, p0)
                         or not np.array_equal(state.sink_vel, v0)
                         or not np.array_equal(state.sink_mass, m0))
         if modified:
-            self._refresh(state)
+            gone = np.ones(len(gas_before[1]), dtype=bool)
+            gone[kept] = False
+            self._refresh(state, d, removed=tuple(np.asarray(a)[gone] for a in gas_before),
+                          sinks_before=(before[1], before[3]))
 
-    def _refresh(self, state):
+    def _refresh(self, state, d=None, *, removed=None, sinks_before=None):
         """Re-evaluate f0 of the sinks and of gas starting a step now
-        (all gas when synchronised), from the state's current values."""
+        (all gas when synchronised), from the state's current values.
+
+        After the hooks (``d``: the substep's derivatives, re-indexed;
+        ``removed``: (pos, mass, h) of the gas they removed; ``sinks_before``:
+        (pos, mass) of the sinks before them) and with
+        ``integrator.refresh = "local"``, only the starting gas whose hydro
+        sums held removed gas, and their neighbours
+        (`Physics.removal_neighbours`), are evaluated again; the gravity of
+        the other starting gas is corrected by direct sums for the change of
+        the sinks and the removed gas (`Physics.gravity_change`).  The
+        result equals a new evaluation of all the starting gas to the tree's
+        force error (to round-off with direct gravity), at the cost of a
+        small evaluation instead of a large one.
+        """
         mem = state.integrator
         tick = int(mem["tick"])
         started = (np.ones(state.n_gas, bool) if tick in (0, self.nticks)
@@ -592,8 +616,18 @@ class Integrator:
             raise ParameterError("gravity.sink_softening must be > 0 when sinks exist")
         for key in ("s_pos0", "s_vel0"):
             mem[key] = (state.sink_pos if key == "s_pos0" else state.sink_vel).copy()
-        d = self._call(state, None if started.all() else started)
-        self._absorb(state, d, started)
+        local = None
+        if (self.refresh == "local" and removed is not None and d is not None
+                and hasattr(self.physics, "gravity_change")):
+            local = self.physics.removal_neighbours(state, started, removed[0], removed[2])
+        if local is None:
+            d = self._call(state, None if started.all() else started)
+            self._absorb(state, d, started)
+        else:
+            d = self._call(state, local)
+            self._absorb(state, d, local)
+            self.physics.gravity_change(state, d, np.flatnonzero(started & ~local),
+                                        removed[0], removed[1], removed[2], sinks_before)
         self._start_gas(state, d, started)
         self._start_sinks(state, d)
         lim = self._dt_limits(state.h[started], d.acc[started], d.vsig[started])

@@ -122,6 +122,13 @@ class IntegratorParams:
         substep) when a neighbour starts a step that much shorter.  0 = off.
         Typical 2 (docs/solver.md); needed where shocks run into cold gas on
         long steps (sod, sedov).
+    refresh : str
+        After sink events (gas accreted or turned into a sink), how the
+        start-of-step derivatives of the gas starting a step are brought up
+        to date: ``"local"`` (default) evaluates only the gas whose SPH sums
+        held the removed gas (and their neighbours) and corrects the gravity
+        of the rest by direct sums, equal to ``"full"`` (evaluate all of
+        them) to the tree's force error (docs/solver.md, "Hooks").
     """
 
     scheme: str = "rkf2"
@@ -132,6 +139,7 @@ class IntegratorParams:
     max_bins: int = 24
     individual: bool = True
     limiter: int = 0
+    refresh: str = "local"
 
 
 @dataclass

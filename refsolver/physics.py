@@ -332,6 +332,110 @@ class Physics:
                       phi=out["phi"].copy(), sink_acc=out["sink_acc"].copy(),
                       sink_phi=out["sink_phi"].copy())
 
+    def removal_neighbours(self, state, candidates, removed_pos, removed_h, rings=2):
+        """The ``candidates`` whose hydro sums a removal of gas changes.
+
+        Parameters
+        ----------
+        state : refsolver.state.State
+            The state after the removal.
+        candidates : (N,) ndarray of bool
+            Gas that may need a new evaluation.
+        removed_pos : (K, 3) ndarray
+            Positions of the removed gas [pc].
+        removed_h : (K,) ndarray
+            Their smoothing lengths [pc].
+        rings : int
+            1: the candidates with a removed particle within 2 max(h_i, h_j)
+            (their density and force sums held it); 2 (default) adds the
+            candidates within 2 max(h_i, h_k) of those (their forces hold
+            the ring-1 particles' new pressure), which is what an evaluation
+            of every candidate would change.
+
+        Returns
+        -------
+        (N,) ndarray of bool
+            None when the hydrodynamics is periodic (ghost images: the
+            caller re-evaluates every candidate instead).
+        """
+        if self.box is not None:
+            return None
+        from scipy.spatial import cKDTree
+        cand = np.flatnonzero(candidates)
+        out = np.zeros(state.n_gas, dtype=bool)
+        src_pos, src_h = np.asarray(removed_pos, float), np.asarray(removed_h, float)
+        if not cand.size or not len(src_pos):
+            return out
+        pos, h = np.asarray(state.pos, float), np.asarray(state.h, float)
+        for _ in range(int(rings)):
+            todo = cand[~out[cand]]
+            if not todo.size or not len(src_pos):
+                break
+            hit = np.zeros(todo.size, dtype=bool)
+            # d < 2 h_i: the nearest source decides
+            dist, _ = cKDTree(src_pos).query(pos[todo], k=1,
+                                             distance_upper_bound=2.0 * float(h[todo].max()))
+            hit |= dist < 2.0 * h[todo]
+            # d < 2 h_j: the balls of the sources
+            for js in cKDTree(pos[todo]).query_ball_point(src_pos, 2.0 * src_h):
+                hit[js] = True
+            new = todo[hit]
+            out[new] = True
+            src_pos, src_h = pos[new], h[new]
+        return out
+
+    def gravity_change(self, state, derivs, targets, removed_pos, removed_mass, removed_h,
+                       sinks_before):
+        """Patch the gravity of ``targets`` for gas turned into or added to sinks.
+
+        After accretion or sink creation the gas ``targets`` (unchanged
+        positions and neighbours) feel the sinks at their new masses and
+        positions and no longer the removed gas.  Their stored potential and
+        acceleration (and those in ``derivs``) are corrected by direct sums:
+        + (sinks now) - (sinks before) - (removed gas, softened by h as in
+        the self-gravity), each with the softening laws of `derivatives`.
+        With ``gravity.method = "direct"`` this equals a new evaluation to
+        round-off; with the tree it differs by the tree's force error.
+
+        Parameters
+        ----------
+        state : refsolver.state.State
+            The state after the change.
+        derivs : refsolver.state.Derivs
+            Derivatives of the state (after the change); ``acc`` and ``phi``
+            of ``targets`` are changed in place.
+        targets : (K,) ndarray of int
+            Gas indices to patch.
+        removed_pos, removed_mass, removed_h : ndarray
+            The removed gas: positions [pc], masses [Msun], smoothing lengths [pc].
+        sinks_before : tuple of ndarray
+            (positions (M0, 3) [pc], masses (M0,) [Msun]) of the sinks before.
+        """
+        gr = self.params.gravity
+        targets = np.asarray(targets, dtype=np.int64)
+        if not gr.enabled or not targets.size:
+            return
+        eps, G = gr.sink_softening, gr.G
+        pos, h = self.wrap(state.pos)[targets], np.asarray(state.h, float)[targets]
+        hs = np.maximum(h, eps)
+        dphi, dacc = np.zeros(targets.size), np.zeros((targets.size, 3))
+        for spos, smass, sign in ((state.sink_pos, state.sink_mass, 1.0),
+                                  (sinks_before[0], sinks_before[1], -1.0)):
+            if len(smass):
+                p, a = direct_gravity(spos, smass, 0.0, targets=pos, target_softening=hs, G=G)
+                dphi += sign * p
+                dacc += sign * a
+        if len(removed_mass):
+            p, a = direct_gravity(removed_pos, removed_mass, removed_h, targets=pos,
+                                  target_softening=h, G=G)
+            dphi -= p
+            dacc -= a
+        store = state.integrator
+        for arr in (store[STORED["acc"]], derivs.acc):
+            arr[targets] += dacc
+        for arr in (store[STORED["phi"]], derivs.phi):
+            arr[targets] += dphi
+
     @staticmethod
     def _stored(store, key, n, shape, everyone):
         """Stored array ``key`` of the last evaluation (zeros if every
