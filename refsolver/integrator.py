@@ -55,6 +55,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ._lib import check, dptr, lib, lptr
 from .params import ParameterError, SimParams
 from .particle_edits import reindex_derivs
 from .schemes import SCHEMES, scheme
@@ -68,6 +69,41 @@ MAX_GROWTH = 2.0
 #: Nearest particles searched by the neighbour timestep limiter; those within
 #: 2 h are its neighbours (about 58 for hfact 1.2, so this leaves a margin).
 LIMITER_NEIGHBOURS = 80
+
+
+def predict_gas(mem, tick, dtick):
+    """Every gas particle drifted from the start of its step to ``tick`` (C, threaded).
+
+    Parameters
+    ----------
+    mem : dict
+        Integrator memory: ``g_pos0``, ``g_vel0``, ``g_acc0`` (N, 3),
+        ``g_u0``, ``g_dudt0``, ``g_h0``, ``g_divv0`` (N,), ``g_tstart``
+        (N,) int64 [ticks].
+    tick : int
+        The evaluation's tick.
+    dtick : float
+        Length of one tick [Myr].
+
+    Returns
+    -------
+    pos, vel : (N, 3) ndarray
+        x0 + v0 tau + a0 tau^2 / 2 [pc], v0 + a0 tau [pc/Myr], tau = (tick -
+        tstart) dtick.
+    u, h : (N,) ndarray
+        u0 + (du/dt)0 tau [pc^2/Myr^2], h0 exp((div v)0 tau / 3) [pc]: bitwise
+        the numpy expressions of the same names (`rs_predict_gas`).
+    """
+    arrs = [np.ascontiguousarray(mem[k], dtype=float) for k in
+            ("g_pos0", "g_vel0", "g_acc0", "g_u0", "g_dudt0", "g_h0", "g_divv0")]
+    ts = np.ascontiguousarray(mem["g_tstart"], dtype=np.int64)
+    n = len(ts)
+    pos, vel = np.empty((n, 3)), np.empty((n, 3))
+    u, h = np.empty(n), np.empty(n)
+    check("rs_predict_gas", lib.rs_predict_gas(
+        n, *(dptr(a) for a in arrs), lptr(ts), int(tick), float(dtick),
+        dptr(pos), dptr(vel), dptr(u), dptr(h)))
+    return pos, vel, u, h
 
 
 # ----------------------------------------------------------------- integrator
@@ -436,14 +472,9 @@ class Integrator:
         mem = state.integrator
         dtick = (mem["block_t1"] - mem["block_t0"]) / self.nticks
         steps = np.left_shift(1, self.K - mem["g_bin"])
-        tau = (tick - mem["g_tstart"]) * dtick
         x0, v0, a0 = mem["g_pos0"], mem["g_vel0"], mem["g_acc0"]
         u0, dudt0 = mem["g_u0"], mem["g_dudt0"]
-        t2 = tau[:, None]
-        pos = x0 + v0 * t2 + 0.5 * a0 * t2 * t2
-        vel = v0 + a0 * t2
-        u = u0 + dudt0 * tau
-        h = mem["g_h0"] * np.exp(mem["g_divv0"] * tau / 3.0)
+        pos, vel, u, h = predict_gas(mem, tick, dtick)
         if half.any():  # RKF predictor stage y0 + dt/2 f0
             th = (0.5 * steps[half] * dtick)[:, None]
             pos[half] = x0[half] + th * v0[half]

@@ -16,6 +16,7 @@
 #include <stdlib.h>
 #include "rs_core.h"
 #include "rs_cooling.h"
+#include "../core/scan.h"
 
 struct rs_cooling_table {
     rs_cooling_params p;
@@ -163,18 +164,24 @@ int rs_cooling_teq(const rs_cooling_table *table, long n, const double *nden,
     return RS_OK;
 }
 
+static int particle_status(const double *rho, const double *u, const double *du,
+                           const double *dt, long i)
+{
+    if (!isfinite(rho[i]) || !isfinite(u[i])) return RS_ENONFINITE;
+    if (du && !isfinite(du[i])) return RS_ENONFINITE;
+    if (dt && !isfinite(dt[i])) return RS_ENONFINITE;
+    if (rho[i] <= 0.0 || u[i] < 0.0) return RS_EINVAL;
+    if (dt && dt[i] < 0.0) return RS_EINVAL;
+    return RS_OK;
+}
+
 static int check_particles(long n, const double *rho, const double *u,
                            const double *du, const double *dt)
 {
     if (n < 0) return RS_EINVAL;
-    for (long i = 0; i < n; i++) {
-        if (!isfinite(rho[i]) || !isfinite(u[i])) return RS_ENONFINITE;
-        if (du && !isfinite(du[i])) return RS_ENONFINITE;
-        if (dt && !isfinite(dt[i])) return RS_ENONFINITE;
-        if (rho[i] <= 0.0 || u[i] < 0.0) return RS_EINVAL;
-        if (dt && dt[i] < 0.0) return RS_EINVAL;
-    }
-    return RS_OK;
+    long bad;
+    RS_SCAN_FIRST(n, bad, particle_status(rho, u, du, dt, i) != RS_OK);
+    return bad < n ? particle_status(rho, u, du, dt, bad) : RS_OK;
 }
 
 /* Radiative part of eq. 3.6 per unit mass, (Gamma - n Lambda(T))/(mu_n m_h),

@@ -6,6 +6,7 @@
 #include <stddef.h>
 #include "rs_core.h"
 #include "rs_extpot.h"
+#include "../core/scan.h"
 
 static const double PI = 3.14159265358979323846;
 
@@ -160,8 +161,9 @@ int rs_galactic_eval(const rs_galactic_params *p, long n, const double *pos,
     if (st) return st;
     if (n < 0) return RS_EINVAL;
     if (!isfinite(t)) return RS_ENONFINITE;
-    for (long i = 0; i < 3 * n; i++)
-        if (!isfinite(pos[i])) return RS_ENONFINITE;
+    long bad;
+    RS_SCAN_FIRST(3 * n, bad, !isfinite(pos[i]));
+    if (bad < 3 * n) return RS_ENONFINITE;
     double X[3];
     for (int d = 0; d < 3; d++)
         X[d] = p->frame_origin[d] + p->frame_velocity[d] * (t - p->frame_t0);

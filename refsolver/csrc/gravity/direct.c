@@ -4,6 +4,7 @@
 #include "rs_core.h"
 #include "rs_gravity.h"
 #include "../kernels/cubic.h"
+#include "../core/scan.h"
 
 /* Potential per unit mass phi_k and force factor fr (|a| / r per unit mass)
  * of one softening length, so that a = -fr * dx. */
@@ -24,25 +25,38 @@ static inline void pair_law(double r, double r2, double h, double *phi_k, double
     }
 }
 
+/* The checks of source j and of target i (serial order: the first failure decides). */
+static int source_status(const double *pos, const double *mass, const double *h, long j)
+{
+    if (!isfinite(mass[j]) || !isfinite(h[j]) || !isfinite(pos[3 * j])
+        || !isfinite(pos[3 * j + 1]) || !isfinite(pos[3 * j + 2]))
+        return RS_ENONFINITE;
+    if (h[j] < 0.0) return RS_EINVAL;
+    return RS_OK;
+}
+
+static int direct_target_status(const double *tpos, const double *th, const long *self_index,
+                                long n, long i)
+{
+    if (!isfinite(th[i]) || !isfinite(tpos[3 * i]) || !isfinite(tpos[3 * i + 1])
+        || !isfinite(tpos[3 * i + 2]))
+        return RS_ENONFINITE;
+    if (th[i] < 0.0) return RS_EINVAL;
+    if (self_index && (self_index[i] < -1 || self_index[i] >= n)) return RS_EINVAL;
+    return RS_OK;
+}
+
 int rs_direct_gravity(long n, const double *pos, const double *mass,
                       const double *h, long nt, const double *tpos,
                       const double *th, const long *self_index, double G,
                       double *phi, double *acc)
 {
     if (n < 0 || nt < 0) return RS_EINVAL;
-    for (long j = 0; j < n; j++) {
-        if (!isfinite(mass[j]) || !isfinite(h[j]) || !isfinite(pos[3 * j])
-            || !isfinite(pos[3 * j + 1]) || !isfinite(pos[3 * j + 2]))
-            return RS_ENONFINITE;
-        if (h[j] < 0.0) return RS_EINVAL;
-    }
-    for (long i = 0; i < nt; i++) {
-        if (!isfinite(th[i]) || !isfinite(tpos[3 * i]) || !isfinite(tpos[3 * i + 1])
-            || !isfinite(tpos[3 * i + 2]))
-            return RS_ENONFINITE;
-        if (th[i] < 0.0) return RS_EINVAL;
-        if (self_index && (self_index[i] < -1 || self_index[i] >= n)) return RS_EINVAL;
-    }
+    long bad;
+    RS_SCAN_FIRST(n, bad, source_status(pos, mass, h, i) != RS_OK);
+    if (bad < n) return source_status(pos, mass, h, bad);
+    RS_SCAN_FIRST(nt, bad, direct_target_status(tpos, th, self_index, n, i) != RS_OK);
+    if (bad < nt) return direct_target_status(tpos, th, self_index, n, bad);
 
 #pragma omp parallel for schedule(dynamic, 64)
     for (long i = 0; i < nt; i++) {

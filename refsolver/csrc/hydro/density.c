@@ -6,6 +6,7 @@
  * and rs_tree.h through tree_internal.h */
 #include "../tree/tree_internal.h"
 #include "rs_sph.h"
+#include "../core/scan.h"
 
 /* Candidate neighbours of one group: positions and masses (SoA). */
 typedef struct { double *x, *y, *z, *m; long n, cap; rs_idlist ids; } cands;
@@ -129,8 +130,9 @@ int rs_sph_density(const rs_tree *t, long nt, const long *targets,
 {
     if (!t || !h_guess || !rho || !h || !omega || !nneigh) return RS_EINVAL;
     if (!(hfact > 0.0) || !(tol > 0.0) || maxiter < 1) return RS_EINVAL;
-    for (long i = 0; i < t->n; i++)
-        if (!(t->m[t->iperm[i]] > 0.0)) return RS_EINVAL;
+    long bad;
+    RS_SCAN_FIRST(t->n, bad, !(t->m[t->iperm[i]] > 0.0));
+    if (bad < t->n) return RS_EINVAL;
     /* Target flags in Morton order (NULL: everyone); the leaf loop below then
      * skips non-targets, so their outputs are never touched. */
     unsigned char *mark = NULL;
@@ -138,11 +140,12 @@ int rs_sph_density(const rs_tree *t, long nt, const long *targets,
         int st = rs_tree_mark_targets(t, nt, targets, &mark);
         if (st != RS_OK) return st;
     }
-    for (long s = 0; s < t->n; s++) {
-        if (mark && !mark[s]) continue;
-        double hg = h_guess[t->perm[s]];
-        if (!isfinite(hg)) { free(mark); return RS_ENONFINITE; }
-        if (!(hg > 0.0)) { free(mark); return RS_EINVAL; }
+    /* i is the Morton index here */
+    RS_SCAN_FIRST(t->n, bad, (!mark || mark[i]) && !(isfinite(h_guess[t->perm[i]])
+                                                     && h_guess[t->perm[i]] > 0.0));
+    if (bad < t->n) {
+        free(mark);
+        return isfinite(h_guess[t->perm[bad]]) ? RS_EINVAL : RS_ENONFINITE;
     }
     int status = RS_OK, noconv = 0;
 #pragma omp parallel
@@ -206,6 +209,14 @@ int rs_sph_density(const rs_tree *t, long nt, const long *targets,
     return noconv ? RS_ENOCONV : RS_OK;
 }
 
+/* The checks of particle i (input order) of rs_grav_zeta. */
+static int zeta_status(const double *h, const double *rho, long i)
+{
+    if (!isfinite(h[i]) || !isfinite(rho[i])) return RS_ENONFINITE;
+    if (!(h[i] > 0.0) || !(rho[i] > 0.0)) return RS_EINVAL;
+    return RS_OK;
+}
+
 int rs_grav_zeta(const rs_tree *t, long nt, const long *targets, const double *h,
                  const double *rho, double *zeta)
 {
@@ -215,11 +226,11 @@ int rs_grav_zeta(const rs_tree *t, long nt, const long *targets, const double *h
         int st = rs_tree_mark_targets(t, nt, targets, &mark);
         if (st != RS_OK) return st;
     }
-    for (long s = 0; s < t->n; s++) {
-        if (mark && !mark[s]) continue;
-        long i = t->perm[s];
-        if (!isfinite(h[i]) || !isfinite(rho[i])) { free(mark); return RS_ENONFINITE; }
-        if (!(h[i] > 0.0) || !(rho[i] > 0.0)) { free(mark); return RS_EINVAL; }
+    long bad;   /* i is the Morton index here */
+    RS_SCAN_FIRST(t->n, bad, (!mark || mark[i]) && zeta_status(h, rho, t->perm[i]) != RS_OK);
+    if (bad < t->n) {
+        free(mark);
+        return zeta_status(h, rho, t->perm[bad]);
     }
     int status = RS_OK;
 #pragma omp parallel

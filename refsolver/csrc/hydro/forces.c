@@ -13,6 +13,7 @@
 #include <string.h>
 #include "../tree/tree_internal.h"
 #include "rs_sph.h"
+#include "../core/scan.h"
 
 /* Targets sharing one walk: smaller groups pay more walks, larger ones more
  * candidates outside the kernels (8 / 16 / 32 measured, docs/solver.md).
@@ -62,22 +63,31 @@ static void cands_free(cands *c) { for (int k = 0; k < NFIELD; k++) free(c->f[k]
  *   gravitational softening correction folded in (agrav = G zeta / (2 Omega),
  *   Price & Monaghan 2007; 0 when agrav is NULL).  The energy equation uses
  *   A alone. */
+/* The checks of particle i (serial order: the first failure decides). */
+static int input_status(const rs_tree *t, const double *vel, const double *h,
+                        const double *rho, const double *omega, const double *P,
+                        const double *cs, const double *agrav, long i)
+{
+    if (!isfinite(vel[3 * i]) || !isfinite(vel[3 * i + 1]) || !isfinite(vel[3 * i + 2])
+        || !isfinite(h[i]) || !isfinite(rho[i]) || !isfinite(omega[i])
+        || !isfinite(P[i]) || !isfinite(cs[i]) || (agrav && !isfinite(agrav[i])))
+        return RS_ENONFINITE;
+    if (!(h[i] > 0.0) || !(rho[i] > 0.0) || !(omega[i] > 0.0) || P[i] < 0.0 || cs[i] < 0.0)
+        return RS_EINVAL;
+    /* the walk prunes with the tree's h_max: it must be built from these h */
+    if (t->h[t->iperm[i]] != h[i]) return RS_EINVAL;
+    return RS_OK;
+}
+
 static int inputs_make(const rs_tree *t, const double *vel, const double *h,
                        const double *rho, const double *omega, const double *P,
                        const double *cs, const double *agrav, inputs *in)
 {
     const long n = t->n;
     memset(in, 0, sizeof *in);
-    for (long i = 0; i < n; i++) {
-        if (!isfinite(vel[3 * i]) || !isfinite(vel[3 * i + 1]) || !isfinite(vel[3 * i + 2])
-            || !isfinite(h[i]) || !isfinite(rho[i]) || !isfinite(omega[i])
-            || !isfinite(P[i]) || !isfinite(cs[i]) || (agrav && !isfinite(agrav[i])))
-            return RS_ENONFINITE;
-        if (!(h[i] > 0.0) || !(rho[i] > 0.0) || !(omega[i] > 0.0) || P[i] < 0.0 || cs[i] < 0.0)
-            return RS_EINVAL;
-        /* the walk prunes with the tree's h_max: it must be built from these h */
-        if (t->h[t->iperm[i]] != h[i]) return RS_EINVAL;
-    }
+    long bad;
+    RS_SCAN_FIRST(n, bad, input_status(t, vel, h, rho, omega, P, cs, agrav, i) != RS_OK);
+    if (bad < n) return input_status(t, vel, h, rho, omega, P, cs, agrav, bad);
     for (int k = 0; k < NFIELD; k++)
         if (!(in->f[k] = (double *)malloc((size_t)n * sizeof(double)))) { inputs_free(in); return RS_ENOMEM; }
     if (!(in->orho = (double *)malloc((size_t)n * sizeof(double)))) { inputs_free(in); return RS_ENOMEM; }

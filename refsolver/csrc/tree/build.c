@@ -2,6 +2,7 @@
  * monopole + quadrupole moments about each node's centre of mass. */
 #include <string.h>
 #include "tree_internal.h"
+#include "../core/scan.h"
 
 #define RS_KEY_BITS 21
 
@@ -186,6 +187,16 @@ void rs_tree_free(rs_tree *t)
 long rs_tree_size(const rs_tree *t) { return t ? t->n : 0; }
 long rs_tree_nnodes(const rs_tree *t) { return t ? t->nnodes : 0; }
 
+/* The checks of point i (serial order: the first failure decides). */
+static int point_status(const double *pos, const double *mass, const double *h, long i)
+{
+    for (int k = 0; k < 3; k++)
+        if (!isfinite(pos[3 * i + k])) return RS_ENONFINITE;
+    if (!isfinite(mass[i]) || (h && !isfinite(h[i]))) return RS_ENONFINITE;
+    if (h && h[i] < 0.0) return RS_EINVAL;
+    return RS_OK;
+}
+
 int rs_tree_build(long n, const double *pos, const double *mass,
                   const double *h, int leaf_size, rs_tree **out)
 {
@@ -194,17 +205,22 @@ int rs_tree_build(long n, const double *pos, const double *mass,
     if (n < 1 || !pos || !mass) return RS_EINVAL;
     if (leaf_size <= 0) leaf_size = 8;
     if (leaf_size > 64) return RS_EINVAL;
-    double lo[3] = {HUGE_VAL, HUGE_VAL, HUGE_VAL}, hi[3] = {-HUGE_VAL, -HUGE_VAL, -HUGE_VAL};
-    for (long i = 0; i < n; i++) {
-        for (int k = 0; k < 3; k++) {
-            double v = pos[3 * i + k];
-            if (!isfinite(v)) return RS_ENONFINITE;
-            if (v < lo[k]) lo[k] = v;
-            if (v > hi[k]) hi[k] = v;
-        }
-        if (!isfinite(mass[i]) || (h && !isfinite(h[i]))) return RS_ENONFINITE;
-        if (h && h[i] < 0.0) return RS_EINVAL;
+    long bad;
+    RS_SCAN_FIRST(n, bad, point_status(pos, mass, h, i) != RS_OK);
+    if (bad < n) return point_status(pos, mass, h, bad);
+    double lo0 = HUGE_VAL, lo1 = HUGE_VAL, lo2 = HUGE_VAL;
+    double hi0 = -HUGE_VAL, hi1 = -HUGE_VAL, hi2 = -HUGE_VAL;
+#pragma omp parallel for schedule(static) reduction(min:lo0, lo1, lo2) reduction(max:hi0, hi1, hi2)
+    for (long i = 0; i < n; i++) {   /* min/max: exact, so any order gives the same box */
+        const double *x = pos + 3 * i;
+        if (x[0] < lo0) lo0 = x[0];
+        if (x[0] > hi0) hi0 = x[0];
+        if (x[1] < lo1) lo1 = x[1];
+        if (x[1] > hi1) hi1 = x[1];
+        if (x[2] < lo2) lo2 = x[2];
+        if (x[2] > hi2) hi2 = x[2];
     }
+    double lo[3] = {lo0, lo1, lo2}, hi[3] = {hi0, hi1, hi2};
     rs_tree *t = (rs_tree *)calloc(1, sizeof *t);
     if (!t) return RS_ENOMEM;
     t->n = n; t->leaf_size = leaf_size;
@@ -247,10 +263,10 @@ int rs_tree_build(long n, const double *pos, const double *mass,
 int rs_tree_set_h(rs_tree *t, const double *h)
 {
     if (!t || !h) return RS_EINVAL;
-    for (long i = 0; i < t->n; i++) {
-        if (!isfinite(h[i])) return RS_ENONFINITE;
-        if (h[i] < 0.0) return RS_EINVAL;
-    }
+    long bad;
+    RS_SCAN_FIRST(t->n, bad, !(isfinite(h[i]) && h[i] >= 0.0));
+    if (bad < t->n) return isfinite(h[bad]) ? RS_EINVAL : RS_ENONFINITE;
+#pragma omp parallel for schedule(static)
     for (long s = 0; s < t->n; s++) t->h[s] = h[t->perm[s]];
     for (long id = t->nnodes - 1; id >= 0; id--) {  /* children after parents */
         rs_node *nd = &t->nodes[id];

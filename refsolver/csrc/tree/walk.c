@@ -43,6 +43,7 @@
 #endif
 #include <string.h>
 #include "tree_internal.h"
+#include "../core/scan.h"
 
 #ifdef _OPENMP
 #include <omp.h>
@@ -502,6 +503,17 @@ static long node_groups(const rs_tree *t, long size, long *out)
     return ng;
 }
 
+/* The checks of target i (serial order: the first failure decides). */
+static int target_status(const rs_tree *t, const double *tpos, const double *th,
+                         const long *self_index, long i)
+{
+    if (!isfinite(tpos[3 * i]) || !isfinite(tpos[3 * i + 1]) || !isfinite(tpos[3 * i + 2])
+        || !isfinite(th[i])) return RS_ENONFINITE;
+    if (th[i] < 0.0) return RS_EINVAL;
+    if (self_index && (self_index[i] < -1 || self_index[i] >= t->n)) return RS_EINVAL;
+    return RS_OK;
+}
+
 int rs_tree_gravity(const rs_tree *t, long nt, const double *tpos,
                     const double *th, const long *self_index, double theta,
                     int group_size, double G, double *phi, double *acc)
@@ -513,12 +525,9 @@ int rs_tree_gravity(const rs_tree *t, long nt, const double *tpos,
     if (nt == 0) return RS_OK;
     if (!self) {
         if (!th) return RS_EINVAL;
-        for (long i = 0; i < nt; i++) {
-            if (!isfinite(tpos[3 * i]) || !isfinite(tpos[3 * i + 1]) || !isfinite(tpos[3 * i + 2])
-                || !isfinite(th[i])) return RS_ENONFINITE;
-            if (th[i] < 0.0) return RS_EINVAL;
-            if (self_index && (self_index[i] < -1 || self_index[i] >= t->n)) return RS_EINVAL;
-        }
+        long bad;
+        RS_SCAN_FIRST(nt, bad, target_status(t, tpos, th, self_index, i) != RS_OK);
+        if (bad < nt) return target_status(t, tpos, th, self_index, bad);
     }
     const long gsize = group_size > 0 ? group_size : 64;
     /* Targets in group order: gx (positions), gh, gskip (Morton index of the
