@@ -12,13 +12,17 @@ PYTEST_ARGS ?=
 # worker one OpenMP thread): measured in docs/testing.md
 XDIST := -n 2 --dist loadfile
 
-.PHONY: demo demo-quick test test-slow bench install clean
+.PHONY: demo demo-quick demo-arm test test-slow bench install clean
 
 demo: $(STAMP)
 	$(VENV)/bin/clustertrace demo --out out
 
 demo-quick: $(STAMP)
 	$(VENV)/bin/clustertrace demo --out out --quick
+
+# issue 18: the thesis region's mean density (docs/default-problem.md, "The arm run")
+demo-arm: $(STAMP)
+	$(VENV)/bin/clustertrace demo --out out --run arm
 
 test: $(STAMP)
 	$(VPY) -m pytest $(XDIST) $(PYTEST_ARGS)

@@ -146,3 +146,11 @@ def test_a_later_t_end_resumes_the_run(demo, tmp_path):
     assert ext["finder_scaling"] == {"phi_bg": -2e10, "method": "user",
                                      "thesis_phi_bg": -1e11,
                                      "rule": "finder.phi_bg as given"}
+
+
+def test_cli_run_choices_are_the_demo_runs():
+    """``clustertrace demo --run`` offers exactly the runs of `DEMO_RUNS`."""
+    from workflows.cli import build_parser
+    demo = build_parser()._subparsers._group_actions[0].choices["demo"]
+    run = next(a for a in demo._actions if a.dest == "run")
+    assert set(run.choices) == set(DEMO_RUNS)

@@ -117,7 +117,7 @@ def _cmd_demo(args):
     cfg = load_config(args.config, args.set)
     return run_demo(args.out, quick=args.quick, t_end=args.t_end, config=cfg,
                     progress=not args.quiet,
-                    phi_bg_from_run=not cfg.is_set("finder.phi_bg"))
+                    phi_bg_from_run=not cfg.is_set("finder.phi_bg"), run=args.run)
 
 
 def build_parser():
@@ -142,6 +142,10 @@ def build_parser():
     pd_ = sub.add_parser("demo", help="run the main job end to end")
     pd_.add_argument("--out", default="out", help="output folder (default: out)")
     pd_.add_argument("--quick", action="store_true", help="a smaller, faster run")
+    pd_.add_argument("--run", choices=("full", "quick", "arm"), default=None,
+                     help="which run: full (default), quick (= --quick) or arm (the "
+                          "thesis region's mean density, 2e5 particles to 4.5 Myr: about "
+                          "an hour on 2 cores)")
     pd_.add_argument("--t-end", type=float, default=None,
                      help="solver end time in Myr (default 1.7; 1.5 with --quick); a "
                           "rerun with a later time resumes the run")

@@ -40,6 +40,11 @@ from .pipeline import Pipeline
 DEMO_RUNS = {
     "full": {"folder": "run", "options": {}},
     "quick": {"folder": "run-quick", "options": {"n": 6000, "mass": 1.2e4, "t_end": 1.5}},
+    # issue 18: the thesis region's mean density, the same particle mass and
+    # sink scale, a 154 pc region of 4e5 Msun, to 4.5 Myr (docs/default-problem.md,
+    # "The arm run")
+    "arm": {"folder": "run-arm", "options": {"n": 200000, "mass": 4e5, "density": 1.0,
+                                             "t_end": 4.5, "dt_out": 0.1}},
 }
 #: Summary file written into the output folder.
 SUMMARY = "demo.json"
@@ -95,22 +100,27 @@ class SimSummary:
         return self.sinks[-1][2] if self.sinks else 0.0
 
 
-def demo_problem(quick=False, t_end=None):
-    """The spiral-arm problem of the full (or ``quick``) demo run.
+def demo_problem(quick=False, t_end=None, *, run=None):
+    """The spiral-arm problem of a demo run.
 
     Parameters
     ----------
     quick : bool
-        The smaller run.
+        The smaller run (``run="quick"``).
     t_end : float, optional
-        End time [Myr] instead of the run's (a multiple of its dt_out, 0.05).
+        End time [Myr] instead of the run's (a multiple of its dt_out).
+    run : str, optional
+        A key of `DEMO_RUNS` (default "quick" if ``quick`` else "full").
 
     Returns
     -------
     refsolver.problem_base.Problem
     """
     from refsolver.spiral import make_spiral
-    options = dict(DEMO_RUNS["quick" if quick else "full"]["options"])
+    run = run or ("quick" if quick else "full")
+    if run not in DEMO_RUNS:
+        raise ValueError(f"run: expected one of {sorted(DEMO_RUNS)}, got {run!r}")
+    options = dict(DEMO_RUNS[run]["options"])
     if t_end is not None:
         options["t_end"] = float(t_end)
     return make_spiral(**options)
@@ -267,7 +277,7 @@ def choose_phi_bg(change, pos, mass, *, r_pot_out=2.0, epsilon=0.05) -> dict:
 
 
 def run_demo(out="out", *, quick=False, config=None, progress=True, t_end=None,
-             phi_bg_from_run=True):
+             phi_bg_from_run=True, run=None):
     """Run the demo into ``out``; return 0 on success.
 
     Parameters
@@ -289,11 +299,14 @@ def run_demo(out="out", *, quick=False, config=None, progress=True, t_end=None,
     phi_bg_from_run : bool
         Replace ``finder.phi_bg`` by `choose_phi_bg` of the run (default);
         False keeps the configuration's value.
+    run : str, optional
+        A key of `DEMO_RUNS` instead of ``quick`` ("arm": the thesis-density
+        region of issue 18).
     """
     t0 = time.perf_counter()
-    kind = "quick" if quick else "full"
+    kind = run or ("quick" if quick else "full")
+    problem = demo_problem(t_end=t_end, run=kind)
     folder = os.path.join(out, DEMO_RUNS[kind]["folder"])
-    problem = demo_problem(quick, t_end)
     print(f"[demo] {problem.description}")
     sim_sum = simulate(folder, problem, progress=progress)
     cfg = config if config is not None else load_config()
