@@ -602,6 +602,7 @@ class Integrator:
         before = (state.n_gas, state.sink_pos.copy(), state.sink_vel.copy(),
                   state.sink_mass.copy())
         gas_before = (state.pos, state.mass, state.h)  # replaced, not changed, by removals
+        sink_ids = state.sink_id.copy()
         kept = np.arange(state.n_gas)
         modified = False
         for hook in hooks:
@@ -621,7 +622,7 @@ class Integrator:
             gone = np.ones(len(gas_before[1]), dtype=bool)
             gone[kept] = False
             self._refresh(state, d, removed=tuple(np.asarray(a)[gone] for a in gas_before),
-                          sinks_before=(before[1], before[3]))
+                          sinks_before=(before[1], before[3], sink_ids))
 
     def _refresh(self, state, d=None, *, removed=None, sinks_before=None):
         """Re-evaluate f0 of the sinks and of gas starting a step now
@@ -629,7 +630,7 @@ class Integrator:
 
         After the hooks (``d``: the substep's derivatives, re-indexed;
         ``removed``: (pos, mass, h) of the gas they removed; ``sinks_before``:
-        (pos, mass) of the sinks before them) and with
+        (pos, mass, id) of the sinks before them) and with
         ``integrator.refresh = "local"``, only the starting gas whose hydro
         sums held removed gas, and their neighbours
         (`Physics.removal_neighbours`), are evaluated again; the gravity of

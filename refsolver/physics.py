@@ -371,6 +371,14 @@ class Physics:
             todo = cand[~out[cand]]
             if not todo.size or not len(src_pos):
                 break
+            # only gas near the sources' box can hold them: its distance to
+            # the box is a lower bound of the distance to every source
+            lo, hi = src_pos.min(axis=0), src_pos.max(axis=0)
+            x = pos[todo]
+            d_box = np.sqrt((np.maximum(np.maximum(lo - x, x - hi), 0.0) ** 2).sum(axis=1))
+            todo = todo[d_box < 2.0 * np.maximum(h[todo], float(src_h.max()))]
+            if not todo.size:
+                break
             hit = np.zeros(todo.size, dtype=bool)
             # d < 2 h_i: the nearest source decides
             dist, _ = cKDTree(src_pos).query(pos[todo], k=1,
@@ -409,7 +417,8 @@ class Physics:
         removed_pos, removed_mass, removed_h : ndarray
             The removed gas: positions [pc], masses [Msun], smoothing lengths [pc].
         sinks_before : tuple of ndarray
-            (positions (M0, 3) [pc], masses (M0,) [Msun]) of the sinks before.
+            (positions (M0, 3) [pc], masses (M0,) [Msun], ids (M0,)) of the
+            sinks before.
         """
         gr = self.params.gravity
         targets = np.asarray(targets, dtype=np.int64)
@@ -419,8 +428,19 @@ class Physics:
         pos, h = self.wrap(state.pos)[targets], np.asarray(state.h, float)[targets]
         hs = np.maximum(h, eps)
         dphi, dacc = np.zeros(targets.size), np.zeros((targets.size, 3))
-        for spos, smass, sign in ((state.sink_pos, state.sink_mass, 1.0),
-                                  (sinks_before[0], sinks_before[1], -1.0)):
+        # sinks present before and after with the same position and mass
+        # cancel: only the changed, new and removed ones are summed
+        pos0, mass0, id0 = (np.asarray(a) for a in sinks_before)
+        same_before = np.zeros(len(id0), dtype=bool)
+        same_after = np.zeros(state.n_sinks, dtype=bool)
+        if len(id0) and state.n_sinks:
+            common, i_after, i_before = np.intersect1d(state.sink_id, id0, return_indices=True)
+            eq = (np.all(state.sink_pos[i_after] == pos0[i_before], axis=1)
+                  & (state.sink_mass[i_after] == mass0[i_before]))
+            same_after[i_after[eq]] = True
+            same_before[i_before[eq]] = True
+        for spos, smass, sign in ((state.sink_pos[~same_after], state.sink_mass[~same_after], 1.0),
+                                  (pos0[~same_before], mass0[~same_before], -1.0)):
             if len(smass):
                 p, a = direct_gravity(spos, smass, 0.0, targets=pos, target_softening=hs, G=G)
                 dphi += sign * p

@@ -16,16 +16,19 @@ KEYS = ("g_acc0", "g_dudt0", "g_h0", "g_rho0", "g_divv0", "s_acc0")
 
 
 def cloud(n=1500, seed=3):
-    """A cold uniform sphere of 1 pc and 100 Msun, with one sink at its centre."""
+    """A cold uniform sphere of 1 pc and 100 Msun, with one sink at its centre
+    and one outside it, which accretes nothing (so the gravity correction
+    skips it)."""
     rng = np.random.default_rng(seed)
     x = rng.normal(size=(n, 3))
     x /= np.linalg.norm(x, axis=1)[:, None]
     pos = x * rng.random(n)[:, None] ** (1 / 3)
     vel = 0.3 * rng.normal(size=(n, 3))
     return State(t=0.0, pos=pos, vel=vel, mass=np.full(n, 100.0 / n), u=0.5, h=0.15,
-                 id=np.arange(n), sink_pos=np.zeros((1, 3)), sink_vel=np.zeros((1, 3)),
-                 sink_mass=np.array([5.0]), sink_spin=np.zeros((1, 3)),
-                 sink_t_form=np.zeros(1), sink_id=np.array([n]))
+                 id=np.arange(n), sink_pos=np.array([[0.0, 0, 0], [2.5, 0, 0]]),
+                 sink_vel=np.zeros((2, 3)), sink_mass=np.array([5.0, 20.0]),
+                 sink_spin=np.zeros((2, 3)), sink_t_form=np.zeros(2),
+                 sink_id=np.array([n, n + 1]))
 
 
 def accrete(state, derivs, t, r_acc=0.12):
