@@ -12,7 +12,7 @@ PYTEST_ARGS ?=
 # worker one OpenMP thread): measured in docs/testing.md
 XDIST := -n 2 --dist loadfile
 
-.PHONY: demo demo-quick demo-arm test test-slow bench install clean
+.PHONY: demo demo-quick demo-cloud test test-slow bench install clean
 
 demo: $(STAMP)
 	$(VENV)/bin/clustertrace demo --out out
@@ -20,9 +20,9 @@ demo: $(STAMP)
 demo-quick: $(STAMP)
 	$(VENV)/bin/clustertrace demo --out out --quick
 
-# issue 18: the thesis region's mean density (docs/default-problem.md, "The arm run")
-demo-arm: $(STAMP)
-	$(VENV)/bin/clustertrace demo --out out --run arm
+# the earlier, smaller default run (docs/default-problem.md)
+demo-cloud: $(STAMP)
+	$(VENV)/bin/clustertrace demo --out out --run cloud
 
 test: $(STAMP)
 	$(VPY) -m pytest $(XDIST) $(PYTEST_ARGS)

@@ -75,7 +75,9 @@ THESIS_REGION_SIZE = 250.0
 KMS = float((1.0 * u.km / u.s).to_value(u.pc / u.Myr))   # pc/Myr per km/s
 
 #: Default options of `make_spiral` (see its docstring for the meaning): the
-#: demo run, tuned for 2 cores (docs/default-problem.md).
+#: cloud-complex run (`clustertrace demo --run cloud`, the demo's default
+#: until issue 18), tuned for 2 cores; the default demo run changes n, mass,
+#: density, t_end and dt_out (workflows.demo.DEMO_RUNS, docs/default-problem.md).
 DEFAULTS = dict(
     n=56000, mass=1.12e5, particle_mass=None, density=8.0, R0=8000.0, thickness=0.4,
     y_shock=-0.05, f_pre=0.2, sigma_pre=1.5, sigma_post=2.5, rho_max=1.0,

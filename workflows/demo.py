@@ -34,17 +34,19 @@ from .config import load_config
 from .figures_stage import draw_figures
 from .pipeline import Pipeline
 
-#: The two demo runs: `refsolver.spiral.make_spiral` options (the full run is
-#: the problem's defaults; docs/default-problem.md) and their folders.
-#: The quick run keeps the particle mass (2 Msun), so the same sink scale.
+#: The demo runs: `refsolver.spiral.make_spiral` options and their folders
+#: (docs/default-problem.md).  All keep the particle mass (2 Msun), so the
+#: same sink scale.
 DEMO_RUNS = {
-    "full": {"folder": "run", "options": {}},
+    # issue 18: the thesis region's mean density, a 154 pc region of 4e5 Msun
+    # in 2e5 particles of 2 Msun, to 4.5 Myr (docs/default-problem.md, "The
+    # default run")
+    "full": {"folder": "run", "options": {"n": 200000, "mass": 4e5, "density": 1.0,
+                                          "t_end": 4.5, "dt_out": 0.1}},
+    # the earlier default: a cloud complex at 8 times that density
+    # (`refsolver.spiral.DEFAULTS`), 1.7 Myr in about 6 minutes
+    "cloud": {"folder": "run-cloud", "options": {}},
     "quick": {"folder": "run-quick", "options": {"n": 6000, "mass": 1.2e4, "t_end": 1.5}},
-    # issue 18: the thesis region's mean density, the same particle mass and
-    # sink scale, a 154 pc region of 4e5 Msun, to 4.5 Myr (docs/default-problem.md,
-    # "The arm run")
-    "arm": {"folder": "run-arm", "options": {"n": 200000, "mass": 4e5, "density": 1.0,
-                                             "t_end": 4.5, "dt_out": 0.1}},
 }
 #: Summary file written into the output folder.
 SUMMARY = "demo.json"
@@ -300,8 +302,8 @@ def run_demo(out="out", *, quick=False, config=None, progress=True, t_end=None,
         Replace ``finder.phi_bg`` by `choose_phi_bg` of the run (default);
         False keeps the configuration's value.
     run : str, optional
-        A key of `DEMO_RUNS` instead of ``quick`` ("arm": the thesis-density
-        region of issue 18).
+        A key of `DEMO_RUNS` instead of ``quick`` ("cloud": the earlier,
+        smaller default).
     """
     t0 = time.perf_counter()
     kind = run or ("quick" if quick else "full")
