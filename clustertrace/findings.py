@@ -731,7 +731,7 @@ def _median_log_density(n_lo, n_hi, mass):
     return float(a[k] + (0.5 * c[-1] - before) / m[k] * (b[k] - a[k]))
 
 
-def accretion_densities(density_mass) -> Finding:
+def accretion_densities(density_mass, first_sink_lag=0.0) -> Finding:
     """Early accretion draws on dense gas, later accretion on ever lower densities (5.4, 8.1).
 
     Parameters
@@ -740,13 +740,18 @@ def accretion_densities(density_mass) -> Finding:
         The ``density_mass`` table (``n_lo``, ``n_hi`` [cm^-3], ``m_acc`` and
         ``m_acc_<T>`` [Msun]: gas accreted at any later time and within T of
         the first snapshot; ``attrs["times"]``: the windows T [Myr]).
+    first_sink_lag : float
+        Time from the first snapshot to the first sink [Myr].  The thesis's
+        sinks form almost at once, so its early window is the start of
+        accretion; here the early window is the shortest one holding
+        accretion that ends within `ACC_EARLY_WINDOW` of the first sink.
 
     Returns
     -------
     Finding
         The mass-weighted median initial density of the gas accreted within
-        the first window (<= `ACC_EARLY_WINDOW`) over that of the gas
-        accreted later, with +- one histogram bin on each median.
+        the early window over that of the gas accreted later, with +- one
+        histogram bin on each median.
     """
     st = ("Star-forming gas comes from both high and low densities: early accretion from "
           "~1e4 cm^-3, later accretion from ever lower densities (1e3 at 1-2 Myr, 1e2 later)")
@@ -756,16 +761,22 @@ def accretion_densities(density_mass) -> Finding:
     times = sorted(float(x) for x in dm.attrs.get("times", []) if f"m_acc_{float(x):g}" in dm)
     if not times:
         times = sorted(float(c[len("m_acc_"):]) for c in dm.columns if c.startswith("m_acc_"))
-    if not times or times[0] > ACC_EARLY_WINDOW + 1e-9:
+    lag = max(float(first_sink_lag), 0.0) if np.isfinite(first_sink_lag) else 0.0
+    early_windows = [T for T in times if T - lag <= ACC_EARLY_WINDOW + 1e-9
+                     and np.clip(dm[f"m_acc_{T:g}"].to_numpy(float), 0, None).sum() > 0]
+    if not early_windows:
+        after = f" of the first sink ({lag:g} Myr after the first snapshot)" if lag else ""
+        if not any(T - lag <= ACC_EARLY_WINDOW + 1e-9 for T in times):
+            return _row("accretion_densities", "5.4", st, qty, NOT_TESTABLE,
+                        f"no accretion window ends within {ACC_EARLY_WINDOW:g} Myr{after}")
         return _row("accretion_densities", "5.4", st, qty, NOT_TESTABLE,
-                    f"no accretion window of <= {ACC_EARLY_WINDOW:g} Myr")
-    T = times[0]
+                    f"no gas accreted within {ACC_EARLY_WINDOW:g} Myr{after}")
+    T = early_windows[0]
     early = np.clip(dm[f"m_acc_{T:g}"].to_numpy(float), 0, None)
     late = np.clip(dm["m_acc"].to_numpy(float) - early, 0, None)
-    if early.sum() <= 0 or late.sum() <= 1e-9 * max(early.sum(), 1.0):
-        what = f"within {T:g} Myr" if early.sum() <= 0 else f"after {T:g} Myr"
+    if late.sum() <= 1e-9 * max(early.sum(), 1.0):
         return _row("accretion_densities", "5.4", st, qty, NOT_TESTABLE,
-                    f"no gas accreted {what}")
+                    f"no gas accreted after {T:g} Myr")
     n_lo, n_hi = dm["n_lo"].to_numpy(float), dm["n_hi"].to_numpy(float)
     le, ll = _median_log_density(n_lo, n_hi, early), _median_log_density(n_lo, n_hi, late)
     w = float(np.median(np.log10(n_hi / n_lo)))

@@ -262,6 +262,27 @@ def test_accretion_densities_both_ways():
     assert f.verdict == NT and "no accretion window" in f.reason
 
 
+def test_accretion_densities_early_window_starts_at_the_first_sink():
+    """Sinks from 0.7 Myr on: the 0.5 Myr window from the first snapshot is
+    empty, the 1 Myr one holds the first 0.3 Myr of accretion and is used;
+    with the first sink at 0.3 Myr no window ends within 0.5 Myr of it."""
+    def shifted(log_early, log_late):
+        dm = density_mass_two_phase(log_early, log_late)    # windows 0.5 (early), 1 (all)
+        dm["m_acc_2"] = dm["m_acc_1"]
+        dm["m_acc_1"] = dm["m_acc_0.5"]
+        dm["m_acc_0.5"] = 0.0
+        dm.attrs["times"] = [0.5, 1.0, 2.0]
+        return dm
+
+    f = fd.accretion_densities(shifted(4.0, 2.5), first_sink_lag=0.7)
+    assert f.verdict == H and "within 1 Myr" in f.value
+    f = fd.accretion_densities(shifted(4.0, 2.5), first_sink_lag=0.3)
+    assert f.verdict == NT and "no gas accreted within 0.5 Myr of the first sink" in f.reason
+    assert fd.accretion_densities(shifted(4.0, 4.0), first_sink_lag=0.7).verdict == NO
+    # from the first snapshot (the old reading) the early window is empty
+    assert fd.accretion_densities(shifted(4.0, 2.5)).verdict == NT
+
+
 def low_density_timescales(r_clump, r_core, r_flow, n_per_bin=200, seed=8):
     """Later-accreted gas in bins 1-1e4 cm^-3; the bins <= 1e2 have the given
     median ratios (10 % of the flow times infinite: receding gas), the others 0.5."""

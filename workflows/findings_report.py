@@ -130,6 +130,12 @@ def _presink_groups(res):
     return float(b.attrs.get("r_acc", np.nan)), bins
 
 
+def _first_sink_lag(res):
+    """Time from the first snapshot to the first sink [Myr] (nan without sinks)."""
+    t0 = float(res.table("totals", "totals")["time"].iloc[0])
+    return _run_times(res)[0] - t0
+
+
 def _run_times(res):
     totals = res.table("totals", "totals")
     t = totals["time"].to_numpy(float)
@@ -173,7 +179,8 @@ def _recipes(res):
         ("sfe_ff", "5.4", lambda: fd.sfe_per_free_fall(res.table("density_mass",
                                                                   "density_mass"))),
         ("accretion_densities", "5.4",
-         lambda: fd.accretion_densities(res.table("density_mass", "density_mass"))),
+         lambda: fd.accretion_densities(res.table("density_mass", "density_mass"),
+                                        _first_sink_lag(res))),
         ("core_timescale", "5.3",
          lambda: fd.core_timescale(res.table("timescales", "timescales"),
                                    res.table("timescales", "timescale_bins"))),
