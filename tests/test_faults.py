@@ -132,7 +132,11 @@ def test_dask_worker_killed_during_a_stage(toy, tmp_path, monkeypatch):
 
 
 _SIGINT_CHILD = textwrap.dedent("""
-    import sys, time
+    import signal, sys, time
+    # Ctrl-C raises KeyboardInterrupt, as in a terminal: a child of a process
+    # that ignores SIGINT (a test runner's worker may) inherits the ignore,
+    # and Python then installs no handler of its own
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     series, out, marker = sys.argv[1:4]
     import workflows.stages as stages
     real, calls = stages.clusters_task, []
