@@ -92,8 +92,9 @@ def main(argv=None):
     ap.add_argument("--label")
     a = ap.parse_args(argv)
     os.environ["OMP_NUM_THREADS"] = str(a.threads)
-    from refsolver import simulation as sim
+    import h5py
     import numpy as np
+    from refsolver import simulation as sim
     prob, opts = problem(a.config, a.n, a.t_end)
     n = prob.state.n_gas
     marks = []
@@ -102,7 +103,6 @@ def main(argv=None):
     res = sim.run(prob, prob.params, a.out, progress=True, overwrite=True)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     for path in sorted(p for p in os.listdir(a.out) if p.endswith(".h5")):
-        import h5py
         with h5py.File(os.path.join(a.out, path), "r") as f:
             s = f.get("sinks")
             m = np.asarray(s["mass"]) if s is not None and "mass" in s else np.zeros(0)

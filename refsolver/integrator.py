@@ -600,9 +600,8 @@ class Integrator:
         if not hooks:
             return
         before = (state.n_gas, state.sink_pos.copy(), state.sink_vel.copy(),
-                  state.sink_mass.copy())
+                  state.sink_mass.copy(), state.sink_id.copy())
         gas_before = (state.pos, state.mass, state.h)  # replaced, not changed, by removals
-        sink_ids = state.sink_id.copy()
         kept = np.arange(state.n_gas)
         modified = False
         for hook in hooks:
@@ -614,23 +613,23 @@ class Integrator:
                 if op == "gas":
                     kept = kept[arg]
         if not modified:
-            n0, p0, v0, m0 = before
+            n0, p0, v0, m0, _ = before
             modified = (state.n_gas != n0 or not np.array_equal(state.sink_pos, p0)
                         or not np.array_equal(state.sink_vel, v0)
                         or not np.array_equal(state.sink_mass, m0))
         if modified:
             gone = np.ones(len(gas_before[1]), dtype=bool)
             gone[kept] = False
-            self._refresh(state, d, removed=tuple(np.asarray(a)[gone] for a in gas_before),
-                          sinks_before=(before[1], before[3], sink_ids))
+            self._refresh(state, removed=tuple(np.asarray(a)[gone] for a in gas_before),
+                          sinks_before=(before[1], before[3], before[4]))
 
-    def _refresh(self, state, d=None, *, removed=None, sinks_before=None):
+    def _refresh(self, state, *, removed=None, sinks_before=None):
         """Re-evaluate f0 of the sinks and of gas starting a step now
         (all gas when synchronised), from the state's current values.
 
-        After the hooks (``d``: the substep's derivatives, re-indexed;
-        ``removed``: (pos, mass, h) of the gas they removed; ``sinks_before``:
-        (pos, mass, id) of the sinks before them) and with
+        After the hooks (``removed``: (pos, mass, h) of the gas they
+        removed; ``sinks_before``: (pos, mass, id) of the sinks before them)
+        and with
         ``integrator.refresh = "local"``, only the starting gas whose hydro
         sums held removed gas, and their neighbours
         (`Physics.removal_neighbours`), are evaluated again; the gravity of
@@ -649,7 +648,7 @@ class Integrator:
         for key in ("s_pos0", "s_vel0"):
             mem[key] = (state.sink_pos if key == "s_pos0" else state.sink_vel).copy()
         local = None
-        if (self.refresh == "local" and removed is not None and d is not None
+        if (self.refresh == "local" and removed is not None
                 and hasattr(self.physics, "gravity_change")):
             local = self.physics.removal_neighbours(state, started, removed[0], removed[2])
         if local is None:

@@ -434,7 +434,7 @@ class Physics:
         same_before = np.zeros(len(id0), dtype=bool)
         same_after = np.zeros(state.n_sinks, dtype=bool)
         if len(id0) and state.n_sinks:
-            common, i_after, i_before = np.intersect1d(state.sink_id, id0, return_indices=True)
+            _, i_after, i_before = np.intersect1d(state.sink_id, id0, return_indices=True)
             eq = (np.all(state.sink_pos[i_after] == pos0[i_before], axis=1)
                   & (state.sink_mass[i_after] == mass0[i_before]))
             same_after[i_after[eq]] = True

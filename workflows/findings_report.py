@@ -130,22 +130,25 @@ def _presink_groups(res):
     return float(b.attrs.get("r_acc", np.nan)), bins
 
 
-def _first_sink_lag(res):
-    """Time from the first snapshot to the first sink [Myr] (nan without sinks)."""
-    t0 = float(res.table("totals", "totals")["time"].iloc[0])
-    return _run_times(res)[0] - t0
-
-
-def _run_times(res):
-    totals = res.table("totals", "totals")
+def _run_times(totals):
+    """(first snapshot, first sink (nan without sinks), last snapshot) [Myr]."""
     t = totals["time"].to_numpy(float)
     ks = np.flatnonzero(totals["n_sinks"].to_numpy() > 0)
-    return (t[ks[0]] if len(ks) else np.nan), float(t[-1])
+    return float(t[0]), (t[ks[0]] if len(ks) else np.nan), float(t[-1])
 
 
 def _recipes(res):
     """(key, section, thunk) of every finding, in report order."""
     memo = {}
+
+    def totals():
+        # the totals table, read once for the findings that use it
+        if "totals" not in memo:
+            memo["totals"] = res.table("totals", "totals")
+        return memo["totals"]
+
+    def times():
+        return _run_times(totals())
 
     def final_at_end():
         # the final clusters' rows, read once for the findings that use them
@@ -168,9 +171,9 @@ def _recipes(res):
         return go
 
     return [
-        ("cluster_onset", "6.1", lambda: fd.cluster_onset(res.table("totals", "totals"))),
+        ("cluster_onset", "6.1", lambda: fd.cluster_onset(totals())),
         ("clustered_plateau", "6.1",
-         lambda: fd.clustered_fraction_plateau(res.table("totals", "totals"))),
+         lambda: fd.clustered_fraction_plateau(totals())),
         ("cluster_count", "8.1", lambda: fd.cluster_count(res.trace_table("lifetimes"))),
         ("reservoir_extent", "6.4",
          lambda: fd.reservoir_extent(res.table("cluster_reservoirs", "cluster_reservoirs"),
@@ -180,7 +183,7 @@ def _recipes(res):
                                                                   "density_mass"))),
         ("accretion_densities", "5.4",
          lambda: fd.accretion_densities(res.table("density_mass", "density_mass"),
-                                        _first_sink_lag(res))),
+                                        times()[1] - times()[0])),
         ("core_timescale", "5.3",
          lambda: fd.core_timescale(res.table("timescales", "timescales"),
                                    res.table("timescales", "timescale_bins"))),
@@ -194,7 +197,7 @@ def _recipes(res):
                                         *_presink_groups(res))),
         ("continuous_accretion", "8.1",
          lambda: fd.continuous_accretion(res.table("history", "accretion"),
-                                         _run_times(res)[1])),
+                                         times()[2])),
         ("density_slope", "6.6.2",
          lambda: fd.density_slope(res.table("figure_data", "profiles_6_8"))),
         ("mergers", "6.6.3", merger_trend("mergers")),
@@ -208,13 +211,13 @@ def _recipes(res):
         ("accretion_in_cluster", "6.7", trend("accretion_in_cluster")),
         ("age_spread_trend", "6.8.2", trend("age_spread_trend")),
         ("age_spread", "6.8.2",
-         lambda: fd.age_spread(res.table("cluster_table", "final"), *_run_times(res))),
+         lambda: fd.age_spread(res.table("cluster_table", "final"), *times()[1:])),
         ("merger_age_spread", "6.8",
          lambda: fd.merger_age_spread(final_at_end()["sf_age_dispersion"],
                                       _merger_counts(res, final_at_end()["cluster_id"]))),
         ("association", "7",
          lambda: fd.association_expansion(res.table("associations", "evidence"),
-                                          _run_times(res)[1])),
+                                          times()[2])),
         ("tidal_unbinding", "7.7",
          lambda: fd.tidal_unbinding(res.table("associations", "systems"),
                                     res.table("associations", "choice"))),

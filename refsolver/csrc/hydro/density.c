@@ -131,7 +131,7 @@ int rs_sph_density(const rs_tree *t, long nt, const long *targets,
     if (!t || !h_guess || !rho || !h || !omega || !nneigh) return RS_EINVAL;
     if (!(hfact > 0.0) || !(tol > 0.0) || maxiter < 1) return RS_EINVAL;
     long bad;
-    RS_SCAN_FIRST(t->n, bad, !(t->m[t->iperm[i]] > 0.0));
+    RS_SCAN_FIRST(t->n, bad, !(t->m[i] > 0.0));   /* every mass, in tree order */
     if (bad < t->n) return RS_EINVAL;
     /* Target flags in Morton order (NULL: everyone); the leaf loop below then
      * skips non-targets, so their outputs are never touched. */
