@@ -61,6 +61,16 @@ STORED = {
 #: tree's default grouping.
 SUBSET_GROUP = 16
 
+#: Sinks per tree walk in the gas's gravity on the sinks.  Sinks lie scattered
+#: over the whole region, so the default Morton chunks of 64 span most of it
+#: and each walk opens nearly every node (a near-direct sum: 20.6 ms for 109
+#: sinks in 177,648 gas particles of the default run at 2.1 Myr, 2 threads,
+#: force error median 2e-5).  Groups of 4 took 2.3-3.3 ms with the error of the
+#: opening criterion itself (median 1.0e-3, max 6.7e-3 against direct
+#: summation; groups of 1: 1.65 ms, 2.1e-3, 1.2e-2).  Measured with
+#: benchmarks/bench_sink_gravity.py; docs/benchmarks.md, "Issue 19, sink gravity".
+SINK_GROUP = 4
+
 #: Ghost margin = GHOST_SAFETY x 2 h_max (h may grow during the density
 #: iteration; if it outgrows the margin the ghosts are rebuilt).
 GHOST_SAFETY = 1.25
@@ -558,7 +568,8 @@ class Physics:
                         tree = Tree(pos, state.mass, hs)
                     else:
                         tree.set_softening(hs)
-                    p, a = tree.gravity(spos[sidx], 0.0, theta=gr.theta, G=G)
+                    p, a = tree.gravity(spos[sidx], 0.0, theta=gr.theta, G=G,
+                                        group_size=SINK_GROUP)
                 else:
                     p, a = direct_gravity(pos, state.mass, hs, targets=spos[sidx],
                                           target_softening=0.0, G=G)

@@ -82,12 +82,16 @@ def test_matches_brute_force(random_gas):
         np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-12 * scale)
 
 
-def test_given_tree_and_subset_match_full(random_gas):
+@pytest.mark.parametrize("k", [20, 100])
+def test_given_tree_and_subset_match_full(random_gas, k):
+    """Subsets up to n/8 derive their neighbours' fields as they are gathered,
+    larger ones from the table of every particle: both as the full call."""
     x, m, v, h, rho, om, P, cs = random_gas
+    assert 20 * 8 < len(x) < 100 * 8
     full = sph_forces(x, m, v, h, rho, om, P, cs)
     tree = refsolver.Tree(x, m)          # softening is set to h by sph_forces
     rng = np.random.default_rng(3)
-    idx = rng.choice(len(x), 57, replace=False)
+    idx = rng.choice(len(x), k, replace=False)
     sub = sph_forces(tree, None, v, h, rho, om, P, cs, active=idx)
     mask = np.zeros(len(x), bool)
     mask[idx] = True

@@ -22,22 +22,62 @@
 #define GROUP_SIZE 16
 #endif
 
-/* Per-particle inputs in Morton order (read-only, shared by the threads). */
+/* Per-particle inputs in Morton order.  A full evaluation copies them into a
+ * table first (read-only, shared by the threads; a particle is a candidate
+ * of several groups, so each is derived once).  An active subset derives
+ * each candidate's fields as it is gathered instead: the table of all N
+ * cost 15-17 ms per call at N = 177,648 (page faults of the fresh arrays
+ * and the fill), more than the forces of 3,000 targets (issue 19); the
+ * fields are the same expressions in both ways, so the results are
+ * bitwise the same. */
 enum { F_X, F_Y, F_Z, F_VX, F_VY, F_VZ, F_M, F_H, F_HINV, F_K4, F_A, F_AM, F_C, F_RHO,
-       NFIELD };
+       F_ORHO, NFIELD };
+/* Candidates carry the fields before F_ORHO (only targets need Omega rho). */
+#define NCAND F_ORHO
+
+/* Subsets of up to n / LAZY_FRACTION targets skip the table. */
+#define LAZY_FRACTION 8
 
 typedef struct {
-    double *f[NFIELD];  /* fields as the enum; positions and masses copied from the tree */
-    double *orho;       /* Omega rho (div v normalisation) */
+    const rs_tree *t;
+    const double *vel, *h, *rho, *omega, *P, *cs, *agrav;   /* caller's order */
+    double *f[NFIELD];  /* the table (NULL: derive on the fly) */
 } inputs;
 
-/* Candidate neighbours of one group, same fields (structure of arrays). */
-typedef struct { double *f[NFIELD]; long n, cap; } cands;
+/* The fields of Morton index j into dst[0..NFIELD) (eq. 2.23: A = P /
+ * (Omega rho^2); k4 = 1/(pi h^4) so dW/dr = f'(q) k4; AM = A + agrav, the
+ * momentum equation's coefficient with the gravitational softening
+ * correction folded in, agrav = G zeta / (2 Omega), Price & Monaghan 2007;
+ * the energy equation uses A alone; ORHO = Omega rho, div v's
+ * normalisation). */
+static inline void derive(const inputs *in, long j, double *dst)
+{
+    const rs_tree *t = in->t;
+    long i = t->perm[j];
+    double hinv = 1.0 / in->h[i];
+    double A = in->P[i] / (in->omega[i] * in->rho[i] * in->rho[i]);
+    dst[F_X] = t->x[3 * j]; dst[F_Y] = t->x[3 * j + 1];
+    dst[F_Z] = t->x[3 * j + 2];
+    dst[F_VX] = in->vel[3 * i]; dst[F_VY] = in->vel[3 * i + 1];
+    dst[F_VZ] = in->vel[3 * i + 2];
+    dst[F_M] = t->m[j];
+    dst[F_H] = in->h[i];
+    dst[F_HINV] = hinv;
+    dst[F_K4] = hinv * hinv * hinv * hinv / RS_PI;
+    dst[F_A] = A;
+    dst[F_AM] = A + (in->agrav ? in->agrav[i] : 0.0);
+    dst[F_C] = in->cs[i];
+    dst[F_RHO] = in->rho[i];
+    dst[F_ORHO] = in->omega[i] * in->rho[i];
+}
+
+/* Candidate neighbours of one group, the first NCAND fields (structure of
+ * arrays). */
+typedef struct { double *f[NCAND]; long n, cap; } cands;
 
 static void inputs_free(inputs *in)
 {
     for (int k = 0; k < NFIELD; k++) free(in->f[k]);
-    free(in->orho);
 }
 
 static int cands_reserve(cands *c, long need)
@@ -45,7 +85,7 @@ static int cands_reserve(cands *c, long need)
     if (need <= c->cap) return RS_OK;
     long nc = c->cap ? c->cap : 512;
     while (nc < need) nc *= 2;
-    for (int k = 0; k < NFIELD; k++) {
+    for (int k = 0; k < NCAND; k++) {
         double *p = (double *)realloc(c->f[k], (size_t)nc * sizeof(double));
         if (!p) return RS_ENOMEM;
         c->f[k] = p;
@@ -54,15 +94,8 @@ static int cands_reserve(cands *c, long need)
     return RS_OK;
 }
 
-static void cands_free(cands *c) { for (int k = 0; k < NFIELD; k++) free(c->f[k]); }
+static void cands_free(cands *c) { for (int k = 0; k < NCAND; k++) free(c->f[k]); }
 
-/* Check the inputs (every tree particle may be a neighbour) and copy them to
- * Morton order with the derived per-particle factors:
- *   A = P / (Omega rho^2) (eq. 2.23),  k4 = 1/(pi h^4) so dW/dr = f'(q) k4,
- *   AM = A + agrav: the coefficient of the momentum equation, with the
- *   gravitational softening correction folded in (agrav = G zeta / (2 Omega),
- *   Price & Monaghan 2007; 0 when agrav is NULL).  The energy equation uses
- *   A alone. */
 /* The checks of particle i (serial order: the first failure decides). */
 static int input_status(const rs_tree *t, const double *vel, const double *h,
                         const double *rho, const double *omega, const double *P,
@@ -79,33 +112,27 @@ static int input_status(const rs_tree *t, const double *vel, const double *h,
     return RS_OK;
 }
 
+/* Check the inputs (every tree particle may be a neighbour) and, with
+ * `table`, derive every particle's fields into the table. */
 static int inputs_make(const rs_tree *t, const double *vel, const double *h,
                        const double *rho, const double *omega, const double *P,
-                       const double *cs, const double *agrav, inputs *in)
+                       const double *cs, const double *agrav, int table, inputs *in)
 {
     const long n = t->n;
     memset(in, 0, sizeof *in);
+    in->t = t; in->vel = vel; in->h = h; in->rho = rho; in->omega = omega;
+    in->P = P; in->cs = cs; in->agrav = agrav;
     long bad;
     RS_SCAN_FIRST(n, bad, input_status(t, vel, h, rho, omega, P, cs, agrav, i) != RS_OK);
     if (bad < n) return input_status(t, vel, h, rho, omega, P, cs, agrav, bad);
+    if (!table) return RS_OK;
     for (int k = 0; k < NFIELD; k++)
         if (!(in->f[k] = (double *)malloc((size_t)n * sizeof(double)))) { inputs_free(in); return RS_ENOMEM; }
-    if (!(in->orho = (double *)malloc((size_t)n * sizeof(double)))) { inputs_free(in); return RS_ENOMEM; }
 #pragma omp parallel for schedule(static)
     for (long s = 0; s < n; s++) {
-        long i = t->perm[s];
-        double hinv = 1.0 / h[i];
-        in->f[F_X][s] = t->x[3 * s]; in->f[F_Y][s] = t->x[3 * s + 1]; in->f[F_Z][s] = t->x[3 * s + 2];
-        in->f[F_VX][s] = vel[3 * i]; in->f[F_VY][s] = vel[3 * i + 1]; in->f[F_VZ][s] = vel[3 * i + 2];
-        in->f[F_M][s] = t->m[s];
-        in->f[F_H][s] = h[i];
-        in->f[F_HINV][s] = hinv;
-        in->f[F_K4][s] = hinv * hinv * hinv * hinv / RS_PI;
-        in->f[F_A][s] = P[i] / (omega[i] * rho[i] * rho[i]);
-        in->f[F_AM][s] = in->f[F_A][s] + (agrav ? agrav[i] : 0.0);
-        in->f[F_C][s] = cs[i];
-        in->f[F_RHO][s] = rho[i];
-        in->orho[s] = omega[i] * rho[i];
+        double v[NFIELD];
+        derive(in, s, v);
+        for (int k = 0; k < NFIELD; k++) in->f[k][s] = v[k];
     }
     return RS_OK;
 }
@@ -125,10 +152,16 @@ static int gather(const rs_tree *t, const inputs *in, const double *lo, const do
         if (!nd->leaf) { i++; continue; }
         if (cands_reserve(c, c->n + nd->count)) return RS_ENOMEM;
         for (long j = nd->first; j < nd->first + nd->count; j++) {
-            double hj = in->f[F_H][j], Rj = 2.0 * (gh > hj ? gh : hj);
+            double hj = t->h[j], Rj = 2.0 * (gh > hj ? gh : hj);   /* = h[perm[j]] (checked) */
             if (rs_box_point_d2(lo, hi, t->x + 3 * j) >= Rj * Rj) continue;
             long k = c->n++;
-            for (int f = 0; f < NFIELD; f++) c->f[f][k] = in->f[f][j];
+            if (in->f[0]) {
+                for (int f = 0; f < NCAND; f++) c->f[f][k] = in->f[f][j];
+            } else {
+                double v[NFIELD];
+                derive(in, j, v);
+                for (int f = 0; f < NCAND; f++) c->f[f][k] = v[f];
+            }
         }
         i = nd->next;
     }
@@ -157,14 +190,14 @@ typedef struct { double alpha, beta, beta_sig; } visc_par;
  * forces are antisymmetric to the last bit up to the final multiplication
  * by m_j. */
 RS_CLONES
-static void eval_target(const cands *c, const inputs *in, long s, visc_par vp, long *nb,
+static void eval_target(const cands *c, const double *ti, visc_par vp, long *nb,
                         double *out)
 {
-    const double xi = in->f[F_X][s], yi = in->f[F_Y][s], zi = in->f[F_Z][s];
-    const double vxi = in->f[F_VX][s], vyi = in->f[F_VY][s], vzi = in->f[F_VZ][s];
-    const double hi = in->f[F_H][s], hinvi = in->f[F_HINV][s], k4i = in->f[F_K4][s];
-    const double ai = in->f[F_A][s], ami = in->f[F_AM][s];
-    const double ci = in->f[F_C][s], rhoi = in->f[F_RHO][s];
+    const double xi = ti[F_X], yi = ti[F_Y], zi = ti[F_Z];
+    const double vxi = ti[F_VX], vyi = ti[F_VY], vzi = ti[F_VZ];
+    const double hi = ti[F_H], hinvi = ti[F_HINV], k4i = ti[F_K4];
+    const double ai = ti[F_A], ami = ti[F_AM];
+    const double ci = ti[F_C], rhoi = ti[F_RHO];
     const double alpha = vp.alpha, beta = vp.beta, bsig = vp.beta_sig;
     const double *X = c->f[F_X], *Y = c->f[F_Y], *Z = c->f[F_Z];
     const double *VX = c->f[F_VX], *VY = c->f[F_VY], *VZ = c->f[F_VZ];
@@ -207,7 +240,7 @@ static void eval_target(const cands *c, const inputs *in, long s, visc_par vp, l
     out[0] = ax; out[1] = ay; out[2] = az;
     out[3] = ai * S + 0.5 * Q;                        /* eq. 2.42 + heating */
     out[4] = vs;
-    out[5] = -S / in->orho[s];
+    out[5] = -S / ti[F_ORHO];
 }
 
 int rs_sph_forces(const rs_tree *t, long nt, const long *targets,
@@ -226,7 +259,8 @@ int rs_sph_forces(const rs_tree *t, long nt, const long *targets,
         if (nt == 0) { free(mark); return RS_OK; }
     }
     inputs in;
-    int status = inputs_make(t, vel, h, rho, omega, pressure, cs, agrav, &in);
+    const int table = !targets || nt * LAZY_FRACTION > t->n;
+    int status = inputs_make(t, vel, h, rho, omega, pressure, cs, agrav, table, &in);
     if (status != RS_OK) { free(mark); return status; }
     /* groups: the largest nodes with at most GROUP_SIZE particles */
     long *groups = (long *)malloc((size_t)t->nnodes * sizeof(long)), ng = 0;
@@ -264,7 +298,7 @@ int rs_sph_forces(const rs_tree *t, long nt, const long *targets,
                     if (v < lo[k]) lo[k] = v;
                     if (v > hi[k]) hi[k] = v;
                 }
-                if (in.f[F_H][s] > gh) gh = in.f[F_H][s];
+                if (t->h[s] > gh) gh = t->h[s];
             }
             if (nts == 0) continue;
             st = gather(t, &in, lo, hi, gh, &c);
@@ -276,8 +310,10 @@ int rs_sph_forces(const rs_tree *t, long nt, const long *targets,
             }
             for (long a = 0; a < nts; a++) {
                 long s = tg[a], o = t->perm[s];
-                double out[6];
-                eval_target(&c, &in, s, vp, nb, out);
+                double out[6], ti[NFIELD];
+                if (table) for (int f = 0; f < NFIELD; f++) ti[f] = in.f[f][s];
+                else derive(&in, s, ti);
+                eval_target(&c, ti, vp, nb, out);
                 if (acc) { acc[3 * o] = out[0]; acc[3 * o + 1] = out[1]; acc[3 * o + 2] = out[2]; }
                 if (dudt) dudt[o] = out[3];
                 if (vsig) vsig[o] = out[4];
