@@ -117,7 +117,9 @@ def sph_forces(tree_or_positions, masses, vel, h, rho, omega, pressure, cs, *,
         tree.set_softening(hh)      # cheap (no rebuild); refreshes the node h_max
     else:
         tree = Tree(pos, m, hh)
-    acc, dudt, vsig, divv = np.zeros((n, 3)), np.zeros(n), np.zeros(n), np.zeros(n)
+    # uninitialised: the C code writes every target's entries, and only
+    # those are returned
+    acc, dudt, vsig, divv = np.empty((n, 3)), np.empty(n), np.empty(n), np.empty(n)
     check("rs_sph_forces",
           lib.rs_sph_forces(tree.handle, 0 if idx is None else idx.size, lptr(idx), dptr(v),
                             dptr(hh), *(dptr(a) for a in arrs),

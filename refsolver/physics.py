@@ -228,7 +228,7 @@ class Physics:
         -----
         Side effects: for the active gas, ``state.h`` and ``state.rho`` are
         set to the new smoothing lengths and densities, and the arrays of
-        `STORED` in ``state.integrator`` are updated (created on the first
+        `STORED` in ``state.integrator`` are updated, in place (created on the first
         call).  Inactive particles contribute to the sums with their current
         positions and velocities and their stored h, rho, Omega, P and cs.
         The acceleration includes pressure and viscosity (if
@@ -253,7 +253,7 @@ class Physics:
         stale.update({k: self._stored(store, k, ns, (ns, 3) if k == "sink_acc" else (ns,),
                                       sink_all) for k in _SINK_KEYS})
         hy, gr = self.params.hydro, self.params.gravity
-        out = stale                       # fresh copies: updated at the active entries
+        out = stale                       # the stored arrays: updated at the active entries
         h, rho = state.h.copy(), state.rho.copy()
         tree = None
         pos = self.wrap(state.pos)
@@ -469,9 +469,18 @@ class Physics:
     @staticmethod
     def _stored(store, key, n, shape, everyone):
         """Stored array ``key`` of the last evaluation (zeros if every
-        particle is evaluated now); a clear error if it is needed but absent."""
+        particle is evaluated now); a clear error if it is needed but absent.
+
+        The stored array itself when it is a writeable float64 C array of
+        the shape (the evaluation then updates it in place: a copy of the 11
+        stored arrays per call cost about 4 ms at N = 1.8e5, a tenth of an
+        evaluation of 3,000 active particles); a copy otherwise (e.g. the
+        read-only arrays of a restart file)."""
         name = STORED[key]
         a = store.get(name)
+        if (isinstance(a, np.ndarray) and a.shape == shape and a.dtype == np.float64
+                and a.flags.c_contiguous and a.flags.writeable):
+            return a
         if a is not None and np.shape(a) == shape:
             return np.array(a, dtype=float)
         if everyone:

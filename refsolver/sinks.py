@@ -465,7 +465,11 @@ class SinkModule:
         # neighbour structure over the available gas near the candidates
         lo = state.pos[cand].min(0) - p.r_out
         hi = state.pos[cand].max(0) + p.r_out
-        near = np.flatnonzero(~taken & np.all((state.pos >= lo) & (state.pos <= hi), axis=1))
+        inside = ~taken     # axis by axis: np.all(..., axis=1) over (N, 3) was 4x slower
+        for k in range(3):
+            x = state.pos[:, k]
+            inside &= (x >= lo[k]) & (x <= hi[k])
+        near = np.flatnonzero(inside)
         tree = cKDTree(state.pos[near])
         ctree = cKDTree(state.pos[cand])
         deferred = np.zeros(len(cand), dtype=bool)

@@ -89,9 +89,11 @@ def sph_density(positions, masses, h_guess=None, *, hfact=HFACT, tol=1e-6, maxit
         e = np.empty(0)
         out = (e, e.copy(), e.copy(), np.empty(0, dtype=np.int64))
         return out + (e.copy(),) if with_zeta else out
-    rho, h, omega = np.zeros(n), np.zeros(n), np.zeros(n)
-    nn = np.zeros(n, dtype=np.int64)
-    zeta = np.zeros(n) if with_zeta else None
+    # uninitialised: the C code writes every target's entries, and only
+    # those are returned (zeroing all N cost more than a small subset's sums)
+    rho, h, omega = np.empty(n), np.empty(n), np.empty(n)
+    nn = np.empty(n, dtype=np.int64)
+    zeta = np.empty(n) if with_zeta else None
     st = lib.rs_sph_density(tree.handle, 0 if idx is None else idx.size, lptr(idx), dptr(hg),
                             float(hfact), float(tol), int(maxiter),
                             dptr(rho), dptr(h), dptr(omega), lptr(nn), dptr(zeta))
