@@ -532,16 +532,17 @@ class Integrator:
     def _finish_gas(self, state, d, end, dt):
         """End of step for the ``end`` particles: final values, TE, next dt."""
         mem = state.integrator
-        if not end.any():
+        e = np.flatnonzero(end)     # indices for the gathers below
+        if not e.size:
             return
-        v0 = mem["g_vel0"][end]
+        v0 = mem["g_vel0"][e]
         self.formulae.gas_correct(state, mem, d, end, dt, self.cooling)
         self._check_finite(state, end)
-        h = d.h[end]
-        te = self.formulae.truncation_error(dt, v0, state.vel[end], h)
-        dt_new = self._dt_limits(h, d.acc[end], d.vsig[end], dt=dt, te=te)
+        h = d.h[e]
+        te = self.formulae.truncation_error(dt, v0, state.vel[e], h)
+        dt_new = self._dt_limits(h, d.acc[e], d.vsig[e], dt=dt, te=te)
         self._start_gas(state, d, end)
-        mem["g_dtnext"][end] = dt_new
+        mem["g_dtnext"][e] = dt_new
 
     def _finish_sinks(self, state, d, sub_dt):
         m = state.n_sinks
@@ -558,15 +559,16 @@ class Integrator:
     def _start_gas(self, state, d, mask):
         """Gas in ``mask`` starts a step now: y0 = current state, f0 = d."""
         mem = state.integrator
-        mem["g_pos0"][mask] = state.pos[mask]
-        mem["g_vel0"][mask] = state.vel[mask]
-        mem["g_u0"][mask] = state.u[mask]
-        mem["g_h0"][mask] = state.h[mask]
-        mem["g_rho0"][mask] = state.rho[mask]
-        mem["g_acc0"][mask] = d.acc[mask]
-        mem["g_dudt0"][mask] = d.dudt[mask]
-        mem["g_divv0"][mask] = d.divv[mask]
-        mem["g_tstart"][mask] = int(mem["tick"]) if mem["tick"] != self.nticks else 0
+        i = np.flatnonzero(mask)    # indices: every boolean-mask access scans all N
+        mem["g_pos0"][i] = state.pos[i]
+        mem["g_vel0"][i] = state.vel[i]
+        mem["g_u0"][i] = state.u[i]
+        mem["g_h0"][i] = state.h[i]
+        mem["g_rho0"][i] = state.rho[i]
+        mem["g_acc0"][i] = d.acc[i]
+        mem["g_dudt0"][i] = d.dudt[i]
+        mem["g_divv0"][i] = d.divv[i]
+        mem["g_tstart"][i] = int(mem["tick"]) if mem["tick"] != self.nticks else 0
 
     def _start_sinks(self, state, d):
         if not state.n_sinks:
@@ -681,7 +683,7 @@ class Integrator:
         if np.asarray(d.sink_acc).shape != (m, 3):
             raise IntegratorError(f"physics.derivatives returned sink_acc of shape "
                                   f"{np.asarray(d.sink_acc).shape}, expected ({m}, 3)")
-        sel = slice(None) if active is None else active
+        sel = slice(None) if active is None else np.flatnonzero(active)
         for name in ("acc", "dudt", "rho", "h"):
             arr = np.asarray(getattr(d, name))[sel]
             if not np.all(np.isfinite(arr)):
@@ -705,6 +707,7 @@ class Integrator:
         return pos if self._wrap is None else np.asarray(self._wrap(pos), dtype=float)
 
     def _check_finite(self, state, end):
+        end = np.flatnonzero(end)
         bad = ~(np.isfinite(state.pos[end]).all(axis=1) & np.isfinite(state.vel[end]).all(axis=1)
                 & np.isfinite(state.u[end]) & (state.u[end] >= 0))
         if bad.any():

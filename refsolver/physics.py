@@ -473,8 +473,8 @@ class Physics:
 
         The stored array itself when it is a writeable float64 C array of
         the shape (the evaluation then updates it in place: a copy of the 11
-        stored arrays per call cost about 4 ms at N = 1.8e5, a tenth of an
-        evaluation of 3,000 active particles); a copy otherwise (e.g. the
+        stored arrays per call took 11-17 ms at N = 1.8e5, as much as the
+        SPH forces of 3,000 active particles); a copy otherwise (e.g. the
         read-only arrays of a restart file)."""
         name = STORED[key]
         a = store.get(name)

@@ -47,16 +47,18 @@ class RKF12:
 
     def store_half(self, mem, d, half, n_sinks, *, sinks):
         """Keep the half-stage rates of the ``half`` gas (and of the sinks)."""
-        if half.any():
-            mem["g_acch"][half] = d.acc[half]
-            mem["g_dudth"][half] = d.dudt[half]
-            mem["g_rhoh"][half] = d.rho[half]
+        i = np.flatnonzero(half)    # indices: a boolean mask scans all N at every use
+        if i.size:
+            mem["g_acch"][i] = d.acc[i]
+            mem["g_dudth"][i] = d.dudt[i]
+            mem["g_rhoh"][i] = d.rho[i]
         if sinks and n_sinks:
             mem["s_acch"] = np.array(d.sink_acc, dtype=float)
 
     def gas_end(self, mem, end, dt, tick):
         """x1, v1, u1 of the ``end`` gas (eq. 2.46) before cooling, and the
         density the cooling uses (the half stage's)."""
+        end = np.flatnonzero(end)
         x0, v0, a0 = mem["g_pos0"][end], mem["g_vel0"][end], mem["g_acc0"][end]
         u0, dudt0 = mem["g_u0"][end], mem["g_dudt0"][end]
         d2 = dt[:, None]
@@ -121,6 +123,7 @@ class Leapfrog:
     def gas_end(self, mem, end, dt, tick):
         """Drifted x1 and the predicted v1 (final kick with a0), u1 = u0 + dt
         (du/dt)0, before cooling; the start density for the cooling."""
+        end = np.flatnonzero(end)
         x0, v0, a0 = mem["g_pos0"][end], mem["g_vel0"][end], mem["g_acc0"][end]
         d2 = dt[:, None]
         vh = v0 + 0.5 * d2 * a0
@@ -138,6 +141,7 @@ class Leapfrog:
         from u0, then the step's cooling once (correcting the cooled
         prediction by dt (du1 - du0)/2 instead can drive cold gas negative:
         the correction ignores the cooling)."""
+        end = np.flatnonzero(end)
         vh = mem["g_vel0"][end] + 0.5 * dt[:, None] * mem["g_acc0"][end]
         v1 = vh + 0.5 * dt[:, None] * d.acc[end]
         u1 = mem["g_u0"][end] + 0.5 * dt * (mem["g_dudt0"][end] + d.dudt[end])

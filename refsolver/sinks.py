@@ -465,7 +465,7 @@ class SinkModule:
         # neighbour structure over the available gas near the candidates
         lo = state.pos[cand].min(0) - p.r_out
         hi = state.pos[cand].max(0) + p.r_out
-        inside = ~taken     # axis by axis: np.all(..., axis=1) over (N, 3) was 4x slower
+        inside = ~taken     # axis by axis: np.all(..., axis=1) over (N, 3) took 5-8x longer
         for k in range(3):
             x = state.pos[:, k]
             inside &= (x >= lo[k]) & (x <= hi[k])

@@ -137,11 +137,33 @@ static int inputs_make(const rs_tree *t, const double *vel, const double *h,
     return RS_OK;
 }
 
+/* Groups of at most EXACT_TARGETS targets (the usual case in an active
+ * subset) keep only the candidates inside some target's kernel, r_ij <
+ * 2 max(h_i, h_j): the rest would fail every target's first pass anyway,
+ * and each one kept costs its fields.  The kept ones keep their order, so
+ * the sums are bitwise those without this test. */
+#ifndef EXACT_TARGETS
+#define EXACT_TARGETS 4
+#endif
+
+static inline int in_some_kernel(const rs_tree *t, const long *tg, long nts, long j, double hj)
+{
+    const double *xj = t->x + 3 * j;
+    for (long a = 0; a < nts; a++) {
+        const double *xi = t->x + 3 * tg[a];
+        double dx = xi[0] - xj[0], dy = xi[1] - xj[1], dz = xi[2] - xj[2];
+        double hi = t->h[tg[a]], hs = 2.0 * (hi > hj ? hi : hj);
+        if (dx * dx + dy * dy + dz * dz < hs * hs) return 1;
+    }
+    return 0;
+}
+
 /* Collect into c every particle j whose distance to the group box [lo, hi]
- * is < 2 max(gh, h_j), gh = largest h of the group's targets: a superset of
- * the pairs with r_ij < 2 max(h_i, h_j). */
+ * is < 2 max(gh, h_j), gh = largest h of the group's targets tg[0..nts): a
+ * superset of the pairs with r_ij < 2 max(h_i, h_j) (exactly those for a
+ * group of at most EXACT_TARGETS targets). */
 static int gather(const rs_tree *t, const inputs *in, const double *lo, const double *hi,
-                  double gh, cands *c)
+                  double gh, const long *tg, long nts, cands *c)
 {
     c->n = 0;
     long i = 0;
@@ -154,6 +176,7 @@ static int gather(const rs_tree *t, const inputs *in, const double *lo, const do
         for (long j = nd->first; j < nd->first + nd->count; j++) {
             double hj = t->h[j], Rj = 2.0 * (gh > hj ? gh : hj);   /* = h[perm[j]] (checked) */
             if (rs_box_point_d2(lo, hi, t->x + 3 * j) >= Rj * Rj) continue;
+            if (nts <= EXACT_TARGETS && !in_some_kernel(t, tg, nts, j, hj)) continue;
             long k = c->n++;
             if (in->f[0]) {
                 for (int f = 0; f < NCAND; f++) c->f[f][k] = in->f[f][j];
@@ -301,7 +324,7 @@ int rs_sph_forces(const rs_tree *t, long nt, const long *targets,
                 if (t->h[s] > gh) gh = t->h[s];
             }
             if (nts == 0) continue;
-            st = gather(t, &in, lo, hi, gh, &c);
+            st = gather(t, &in, lo, hi, gh, tg, nts, &c);
             if (st != RS_OK) continue;
             if (c.n > nbcap) {
                 long *p = (long *)realloc(nb, (size_t)c.cap * sizeof(long));
