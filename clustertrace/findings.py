@@ -27,7 +27,8 @@ import pandas as pd
 from .core import units as cu
 
 __all__ = ["Finding", "HOLDS", "DOES_NOT_HOLD", "NOT_TESTABLE", "bootstrap_interval",
-           "spearman", "rayleigh_test", "box_edge_distance", "cluster_onset",
+           "spearman", "rayleigh_test", "box_edge_distance", "edge_band_fraction",
+           "cluster_onset",
            "clustered_fraction_plateau", "reservoir_extent", "sfe_per_free_fall",
            "core_timescale", "low_density_flow", "accretion_densities", "mass_trend",
            "age_spread", "mass_radius", "angular_momentum_directions",
@@ -375,6 +376,41 @@ def box_edge_distance(points, lo, hi) -> tuple:
     return float(per_axis[k]), int(axes[k])
 
 
+@cu.code_units(points=cu.LENGTH, lo=cu.LENGTH, hi=cu.LENGTH)
+def edge_band_fraction(points, lo, hi, band=None) -> float:
+    """Fraction of the points within ``band`` of a side of a box, per side.
+
+    Parameters
+    ----------
+    points : (N, 3) array_like
+        Positions [pc].
+    lo, hi : (3,) array_like
+        Lower and upper corners of the box [pc].
+    band : float, optional
+        Width of the band as a fraction of each side; default
+        `RESERVOIR_EDGE_MIN` (0.1).
+
+    Returns
+    -------
+    float
+        The fraction of the finite points with ``min(x - lo, hi - x) <
+        band (hi - lo)`` on some axis with a side > 0 (points outside the box
+        count); nan without points or sides.  With `box_edge_distance` it
+        tells a few stray particles at an edge (a small fraction) from a
+        reservoir that lies at it.
+    """
+    band = RESERVOIR_EDGE_MIN if band is None else float(band)
+    p = np.asarray(points, dtype=float).reshape(-1, 3)
+    lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+    side = hi - lo
+    axes = np.flatnonzero(np.isfinite(side) & (side > 0))
+    p = p[np.isfinite(p).all(axis=1)]
+    if not len(p) or not len(axes):
+        return float("nan")
+    d = np.minimum(p[:, axes] - lo[axes], hi[axes] - p[:, axes]) / side[axes]
+    return float(np.mean((d < band).any(axis=1)))
+
+
 def _band_verdict(lo, hi, band, what):
     """holds inside the band, does not hold outside it, not testable across an edge."""
     a, b = band
@@ -506,9 +542,11 @@ def reservoir_extent(cluster_reservoirs, edge=None) -> Finding:
     edge : (float, int) or str, optional
         How close the final clusters' reservoirs come to the edge of the gas
         at the first snapshot: `box_edge_distance` of their particles (a
-        fraction of the side, and the axis), or why it could not be measured.
-        ``None``: not measured.  Issue #18: the extent is only tested when
-        the reservoirs keep at least `RESERVOIR_EDGE_MIN` from every side.
+        fraction of the side, and the axis), optionally followed by the
+        `edge_band_fraction` of the same particles, or why it could not be
+        measured.  ``None``: not measured.  Issue #18: the extent is only
+        tested when the reservoirs keep at least `RESERVOIR_EDGE_MIN` from
+        every side.
 
     Returns
     -------
@@ -549,6 +587,9 @@ def reservoir_extent(cluster_reservoirs, edge=None) -> Finding:
     frac, axis = float(edge[0]), int(edge[1])
     ax = "xyz"[axis] if 0 <= axis < 3 else "?"
     value += f"; nearest edge {_g(100 * frac)} % of the side ({ax})"
+    if len(edge) > 2 and np.isfinite(float(edge[2])):
+        value += (f"; {_g(100 * float(edge[2]))} % of the reservoir particles within "
+                  f"{RESERVOIR_EDGE_MIN:.0%} of a side")
     if not np.isfinite(frac):
         return _row("reservoir_extent", "6.4", st, qty, NOT_TESTABLE,
                     "box edges not checked (no reservoir particle at the first snapshot)",

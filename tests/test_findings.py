@@ -100,6 +100,21 @@ def test_box_edge_distance_known_answers():
     assert np.isnan(frac) and axis == -1
 
 
+def test_edge_band_fraction_known_answers():
+    lo, hi = (0.0, 0.0, 0.0), (10.0, 20.0, 5.0)
+    pts = [[5.0, 10.0, 2.5],      # centre
+           [0.5, 10.0, 2.5],      # 0.05 of x from a side
+           [5.0, 19.5, 2.5],      # 0.025 of y
+           [5.0, 10.0, 5.5]]      # outside in z
+    assert fd.edge_band_fraction(pts, lo, hi) == pytest.approx(0.75)
+    assert fd.edge_band_fraction(pts, lo, hi, band=0.04) == pytest.approx(0.5)
+    assert fd.edge_band_fraction(pts[:1], lo, hi) == 0.0
+    assert np.isnan(fd.edge_band_fraction(np.zeros((0, 3)), lo, hi))
+    # in the finding's value, next to the nearest approach
+    f = fd.reservoir_extent(reservoirs(10.0), (0.01, 2, 0.25))
+    assert f.verdict == NT and "25 % of the reservoir particles within 10% of a side" in f.value
+
+
 def density_mass(sfe_high, sfe_1e3, window=2.0):
     n_mid = np.logspace(1, 6, 21)
     sfe = np.where(n_mid >= 1e4, sfe_high, np.where(n_mid >= 5e2, sfe_1e3, 0.001))

@@ -294,6 +294,8 @@ def _cases(d):
             1e9, 1e13, 7)))],
         "findings.box_edge_distance": [((p, p.min(axis=0) - 0.5,
                                          tuple(float(x) for x in p.max(axis=0) + 0.5)), {})],
+        "findings.edge_band_fraction": [((p, p.min(axis=0) - 0.5,
+                                          tuple(float(x) for x in p.max(axis=0) + 0.5)), {})],
         "properties.centre_of_mass": [((p, m), {})],
         "properties.half_mass_radius": [((p, m), dict(centre=(0.1, 0.2, 0.0))),
                                         ((None, m), dict(radii=np.linalg.norm(p, axis=1)))],

@@ -75,7 +75,8 @@ def _merger_counts(res, cluster_ids):
 
 def _reservoir_edge(res):
     """How close the final clusters' reservoirs come to the edge of the gas at
-    the first snapshot (`clustertrace.findings.box_edge_distance`), or why it
+    the first snapshot (`clustertrace.findings.box_edge_distance`) and the
+    fraction of their particles near it (`edge_band_fraction`), or why it
     cannot be measured.
 
     The reservoir at the first snapshot is what ``cluster_reservoirs`` holds
@@ -120,7 +121,7 @@ def _reservoir_edge(res):
     pts = np.concatenate([pos[np.isin(gid, gas_ids)], spos.reshape(-1, 3)])
     del pos, gid
     gas.release()
-    return fd.box_edge_distance(pts, lo, hi)
+    return fd.box_edge_distance(pts, lo, hi) + (fd.edge_band_fraction(pts, lo, hi),)
 
 
 def _presink_groups(res):
