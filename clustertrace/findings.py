@@ -342,6 +342,20 @@ def rayleigh_test(vectors) -> tuple:
     return r, float(chi2.sf(3 * n * r * r, 3)), n
 
 
+def _side_distances(points, lo, hi):
+    """(K, A) distances of the finite points from the nearer side of the box
+    along each axis with a side > 0, per that side, and those A axes;
+    (None, axes) without points or sides."""
+    p = np.asarray(points, dtype=float).reshape(-1, 3)
+    lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+    side = hi - lo
+    axes = np.flatnonzero(np.isfinite(side) & (side > 0))
+    p = p[np.isfinite(p).all(axis=1)]
+    if not len(p) or not len(axes):
+        return None, axes
+    return np.minimum(p[:, axes] - lo[axes], hi[axes] - p[:, axes]) / side[axes], axes
+
+
 @cu.code_units(points=cu.LENGTH, lo=cu.LENGTH, hi=cu.LENGTH)
 def box_edge_distance(points, lo, hi) -> tuple:
     """Smallest distance of any point from a side of a box, per the box's side.
@@ -363,14 +377,9 @@ def box_edge_distance(points, lo, hi) -> tuple:
         centre, < 0: a point outside the box), and that axis (0, 1, 2);
         ``(nan, -1)`` without points or sides.
     """
-    p = np.asarray(points, dtype=float).reshape(-1, 3)
-    lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
-    side = hi - lo
-    axes = np.flatnonzero(np.isfinite(side) & (side > 0))
-    p = p[np.isfinite(p).all(axis=1)]
-    if not len(p) or not len(axes):
+    d, axes = _side_distances(points, lo, hi)
+    if d is None:
         return (np.nan, -1)
-    d = np.minimum(p[:, axes] - lo[axes], hi[axes] - p[:, axes]) / side[axes]
     per_axis = d.min(axis=0)
     k = int(np.argmin(per_axis))
     return float(per_axis[k]), int(axes[k])
@@ -400,14 +409,9 @@ def edge_band_fraction(points, lo, hi, band=None) -> float:
         reservoir that lies at it.
     """
     band = RESERVOIR_EDGE_MIN if band is None else float(band)
-    p = np.asarray(points, dtype=float).reshape(-1, 3)
-    lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
-    side = hi - lo
-    axes = np.flatnonzero(np.isfinite(side) & (side > 0))
-    p = p[np.isfinite(p).all(axis=1)]
-    if not len(p) or not len(axes):
+    d, _ = _side_distances(points, lo, hi)
+    if d is None:
         return float("nan")
-    d = np.minimum(p[:, axes] - lo[axes], hi[axes] - p[:, axes]) / side[axes]
     return float(np.mean((d < band).any(axis=1)))
 
 
