@@ -213,7 +213,7 @@ class Integrator:
             mem[key] = np.zeros(shape, dtype=dtype)
         d = self._call(state, None)
         self._absorb(state, d, np.ones(n, bool))
-        self._start_gas(state, d, np.ones(n, bool))
+        self._start_gas(state, d, np.arange(n))
         self._start_sinks(state, d)
         h = state.h
         mem["g_dtnext"] = self._dt_limits(h, d.acc, d.vsig, first=True)
@@ -537,11 +537,11 @@ class Integrator:
             return
         v0 = mem["g_vel0"][e]
         self.formulae.gas_correct(state, mem, d, end, dt, self.cooling)
-        self._check_finite(state, end)
+        self._check_finite(state, e)
         h = d.h[e]
         te = self.formulae.truncation_error(dt, v0, state.vel[e], h)
         dt_new = self._dt_limits(h, d.acc[e], d.vsig[e], dt=dt, te=te)
-        self._start_gas(state, d, end)
+        self._start_gas(state, d, e)
         mem["g_dtnext"][e] = dt_new
 
     def _finish_sinks(self, state, d, sub_dt):
@@ -556,10 +556,10 @@ class Integrator:
         mem["s_dtnext"] = self._dt_limits(h, d.sink_acc, None, dt=np.full(m, sub_dt), te=te)
         self._start_sinks(state, d)
 
-    def _start_gas(self, state, d, mask):
-        """Gas in ``mask`` starts a step now: y0 = current state, f0 = d."""
+    def _start_gas(self, state, d, i):
+        """Gas ``i`` (indices: a boolean mask would scan all N at every
+        access) starts a step now: y0 = current state, f0 = d."""
         mem = state.integrator
-        i = np.flatnonzero(mask)    # indices: every boolean-mask access scans all N
         mem["g_pos0"][i] = state.pos[i]
         mem["g_vel0"][i] = state.vel[i]
         mem["g_u0"][i] = state.u[i]
@@ -661,7 +661,7 @@ class Integrator:
             self._absorb(state, d, local)
             self.physics.gravity_change(state, d, np.flatnonzero(started & ~local),
                                         removed[0], removed[1], removed[2], sinks_before)
-        self._start_gas(state, d, started)
+        self._start_gas(state, d, np.flatnonzero(started))
         self._start_sinks(state, d)
         lim = self._dt_limits(state.h[started], d.acc[started], d.vsig[started])
         mem["g_dtnext"][started] = np.minimum(mem["g_dtnext"][started], lim)
@@ -707,7 +707,7 @@ class Integrator:
         return pos if self._wrap is None else np.asarray(self._wrap(pos), dtype=float)
 
     def _check_finite(self, state, end):
-        end = np.flatnonzero(end)
+        """Raise if the gas ``end`` (indices) has a non-finite state or u < 0."""
         bad = ~(np.isfinite(state.pos[end]).all(axis=1) & np.isfinite(state.vel[end]).all(axis=1)
                 & np.isfinite(state.u[end]) & (state.u[end] >= 0))
         if bad.any():

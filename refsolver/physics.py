@@ -68,7 +68,7 @@ SUBSET_GROUP = 16
 #: force error median 2e-5).  Groups of 4 took 2.3-3.3 ms with the error of the
 #: opening criterion itself (median 1.0e-3, max 6.7e-3 against direct
 #: summation; groups of 1: 1.65 ms, 2.1e-3, 1.2e-2).  Measured with
-#: benchmarks/bench_sink_gravity.py; docs/benchmarks.md, "Issue 19, sink gravity".
+#: benchmarks/bench_sink_gravity.py; docs/benchmarks.md, "Issue 19, session 10".
 SINK_GROUP = 4
 
 #: Ghost margin = GHOST_SAFETY x 2 h_max (h may grow during the density

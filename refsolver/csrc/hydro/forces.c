@@ -71,6 +71,14 @@ static inline void derive(const inputs *in, long j, double *dst)
     dst[F_ORHO] = in->omega[i] * in->rho[i];
 }
 
+/* The fields of Morton index j: from the table if there is one, else
+ * derived. */
+static inline void fields_of(const inputs *in, long j, double *dst)
+{
+    if (in->f[0]) for (int f = 0; f < NFIELD; f++) dst[f] = in->f[f][j];
+    else derive(in, j, dst);
+}
+
 /* Candidate neighbours of one group, the first NCAND fields (structure of
  * arrays). */
 typedef struct { double *f[NCAND]; long n, cap; } cands;
@@ -178,13 +186,9 @@ static int gather(const rs_tree *t, const inputs *in, const double *lo, const do
             if (rs_box_point_d2(lo, hi, t->x + 3 * j) >= Rj * Rj) continue;
             if (nts <= EXACT_TARGETS && !in_some_kernel(t, tg, nts, j, hj)) continue;
             long k = c->n++;
-            if (in->f[0]) {
-                for (int f = 0; f < NCAND; f++) c->f[f][k] = in->f[f][j];
-            } else {
-                double v[NFIELD];
-                derive(in, j, v);
-                for (int f = 0; f < NCAND; f++) c->f[f][k] = v[f];
-            }
+            double v[NFIELD];
+            fields_of(in, j, v);
+            for (int f = 0; f < NCAND; f++) c->f[f][k] = v[f];
         }
         i = nd->next;
     }
@@ -334,8 +338,7 @@ int rs_sph_forces(const rs_tree *t, long nt, const long *targets,
             for (long a = 0; a < nts; a++) {
                 long s = tg[a], o = t->perm[s];
                 double out[6], ti[NFIELD];
-                if (table) for (int f = 0; f < NFIELD; f++) ti[f] = in.f[f][s];
-                else derive(&in, s, ti);
+                fields_of(&in, s, ti);
                 eval_target(&c, ti, vp, nb, out);
                 if (acc) { acc[3 * o] = out[0]; acc[3 * o + 1] = out[1]; acc[3 * o + 2] = out[2]; }
                 if (dudt) dudt[o] = out[3];
