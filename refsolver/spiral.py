@@ -66,7 +66,8 @@ from .sph import sph_density
 from .state import State
 
 __all__ = ["make_spiral", "make_spiral_thesis", "scaled_sink_params", "spiral_potential",
-           "spiral_geometry", "DEFAULTS", "THESIS_OPTIONS", "THESIS_REGION_MASS",
+           "spiral_geometry", "taper_window", "taper_mean", "centred_field", "DEFAULTS", "THESIS_OPTIONS",
+           "THESIS_REGION_MASS",
            "THESIS_REGION_SIZE"]
 
 #: The thesis region (thesis 3.2): 1.71e6 Msun within 250 pc.
@@ -83,7 +84,7 @@ DEFAULTS = dict(
     y_shock=-0.05, f_pre=0.2, sigma_pre=1.5, sigma_post=2.5, rho_max=1.0,
     density_slope=11.0 / 3.0, v_turb=1.0, velocity_slope=4.0, shock_speed=None,
     cells=128, t_end=1.7, dt_out=0.05, n_members=32, jeans_ratio=1.5,
-    override_factor=1000.0,
+    override_factor=1000.0, taper=0.0, taper_floor=0.01, centre_field=False,
 )
 #: The options of the thesis-like configuration that differ from `DEFAULTS`
 #: (`make_spiral_thesis`): the thesis region's mean density, turbulence, 70
@@ -261,13 +262,89 @@ def gaussian_field(shape, cell, slope, rng):
     return f / f.std()
 
 
-def _lognormal_density(g, pre, cell, masses, sigmas, rho_max):
+def taper_window(coord, lo, hi, width, floor):
+    """Weight of the density field near the faces of one axis of the box.
+
+    Parameters
+    ----------
+    coord : array_like
+        Positions along the axis [pc].
+    lo, hi : float
+        The box's faces on that axis [pc].
+    width : float
+        Width of the taper as a fraction of the side (0: no taper, at most
+        0.5).
+    floor : float
+        The weight at a face (0 < floor <= 1).
+
+    Returns
+    -------
+    ndarray
+        1 farther than ``width`` of the side from both faces; nearer, ``floor
+        + (1 - floor) S(s / width)`` with s the distance from the nearer face
+        per side and S(x) = x^2 (3 - 2x) (smoothstep: the weight and its slope
+        are continuous).  Its mean over the side is ``1 - width (1 - floor)``
+        (`taper_mean`).
+    """
+    c = np.asarray(coord, dtype=float)
+    if width <= 0:
+        return np.ones_like(c)
+    s = np.minimum(c - lo, hi - c) / (hi - lo)
+    x = np.clip(s / width, 0.0, 1.0)
+    return floor + (1.0 - floor) * x * x * (3.0 - 2.0 * x)
+
+
+def centred_field(g, sigma):
+    """The periodic field ``g`` shifted so that the mass of exp(sigma g) is
+    centred in the box.
+
+    Parameters
+    ----------
+    g : ndarray
+        A periodic field on a 3-D grid (`gaussian_field`).
+    sigma : float
+        Width of ln rho per unit of g (the denser phase's).
+
+    Returns
+    -------
+    ndarray
+        ``g`` rolled along each axis by a whole number of cells so that the
+        circular mean of the mass exp(sigma g) along the axis falls in the
+        middle of the grid: the box cut from the periodic field around its
+        densest large-scale structure, as the thesis region was cut from the
+        galaxy around the dense arm (thesis 3.2).  A translation of a
+        stationary periodic field: its statistics are unchanged.
+    """
+    w = np.exp(sigma * (g - g.max()))
+    shifts = []
+    for d, n in enumerate(g.shape):
+        marginal = w.sum(axis=tuple(a for a in range(g.ndim) if a != d))
+        phase = np.angle(np.sum(marginal * np.exp(2j * np.pi * (np.arange(n) + 0.5) / n)))
+        centre = (phase / (2 * np.pi)) % 1.0 * n - 0.5
+        shifts.append(int(round(n / 2 - 0.5 - centre)) % n)
+    return np.roll(g, shifts, axis=tuple(range(g.ndim)))
+
+
+def taper_mean(width, floor):
+    """Mean of `taper_window` over the side: 1 - width (1 - floor)."""
+    return 1.0 - max(width, 0.0) * (1.0 - floor)
+
+
+def _lognormal_density(g, pre, cell, masses, sigmas, rho_max, weight=None):
     """ln rho = ln rho_med(phase) + sigma(phase) g, each phase normalised to its
-    mass, capped at rho_max (mass kept by rescaling the uncapped cells)."""
+    mass, capped at rho_max (mass kept by rescaling the uncapped cells).
+
+    With ``weight`` (the faces' taper), ``masses`` are instead the phases'
+    mean densities: each phase's field is normalised to its mean density and
+    capped as above, and only then weighted, so the interior is the
+    untapered field and the mass is what the weighted field holds (a
+    realisation's clumps at a face are thinned, not moved inwards)."""
     rho = np.empty_like(g)
     dv = cell ** 3
     for sel, mass, sig in ((pre, masses[0], sigmas[0]), (~pre, masses[1], sigmas[1])):
         r = np.exp(sig * g[sel])
+        if weight is not None:
+            mass = mass * r.size * dv          # the mean density over the phase's cells
         r *= mass / (r.sum() * dv)
         for _ in range(100):
             capped = r >= rho_max
@@ -279,6 +356,8 @@ def _lognormal_density(g, pre, cell, masses, sigmas, rho_max):
             if abs(s - 1.0) < 1e-12:
                 break
             r[~capped] *= s
+        if weight is not None:
+            r *= weight[sel]
         rho[sel] = r
     return rho
 
@@ -332,7 +411,16 @@ def make_spiral(n=None, seed=1, **options):
         least and kernel neighbours (hfact from it; 32); ``jeans_ratio``
         M_J(rho_crit) / (n_members m) (1.5; None: the thesis run's 2.48);
         ``override_factor`` sinks form without the tests above this many
-        times rho_crit (1000; `SinkParams.override_factor`, 0: never).
+        times rho_crit (1000; `SinkParams.override_factor`, 0: never);
+        ``taper`` width of the faces over which the density fades, as a
+        fraction of the side (0: a block with sharp faces; `taper_window`),
+        and ``taper_floor`` the density's weight at a face (0.01): the box
+        is then stretched by 1 / `taper_mean` on every side, each phase's
+        field is normalised to the untapered block's mean density, capped,
+        and weighted, and n becomes the number of particles of mass m
+        (= mass / n as given) that the weighted field holds;
+        ``centre_field`` (False) shifts the periodic density field so that
+        its mass is centred in the box (`centred_field`).
 
     Returns
     -------
@@ -373,6 +461,14 @@ def make_spiral(n=None, seed=1, **options):
         raise ParameterError(f"make_spiral: density must be > 0, got {o['density']!r}")
     L = THESIS_REGION_SIZE * (mass / (THESIS_REGION_MASS * o["density"])) ** (1.0 / 3.0)
     box = np.array([L, L, o["thickness"] * L])
+    # faces that fade out (issue 18): every side is stretched by 1 / the
+    # taper's mean weight, so that the weighted volume, and with it the mean
+    # density of the undiminished interior, stay those of the untapered box
+    taper, floor = float(o["taper"]), float(o["taper_floor"])
+    if not (0.0 <= taper <= 0.5) or not (0.0 < floor <= 1.0):
+        raise ParameterError(f"make_spiral: need 0 <= taper <= 0.5 and 0 < taper_floor <= 1, "
+                             f"got taper={o['taper']!r}, taper_floor={o['taper_floor']!r}")
+    box /= taper_mean(taper, floor)
     lo = -0.5 * box
     shape, cell = _grid_shape(box, int(o["cells"]))
     box = np.array(shape) * cell
@@ -385,16 +481,34 @@ def make_spiral(n=None, seed=1, **options):
 
     # density: log-normal field, sampled with equal-mass particles
     g = gaussian_field(shape, cell, o["density_slope"], rng)
+    if o["centre_field"]:
+        g = centred_field(g, o["sigma_post"])
+    weight = None
+    if taper > 0:
+        wx, wy, wz = (taper_window(lo[d] + (np.arange(shape[d]) + 0.5) * cell,
+                                   lo[d], -lo[d], taper, floor) for d in range(3))
+        weight = wx[:, None, None] * wy[None, :, None] * wz[None, None, :]
+    phases = (o["f_pre"] * mass, (1 - o["f_pre"]) * mass)
+    if weight is not None:
+        # the untapered block's mean density of each phase (its share of the
+        # block upstream and downstream of y_shock)
+        xz = L * o["thickness"] * L
+        phases = (phases[0] / (xz * (y_shock + 0.5 * L)),
+                  phases[1] / (xz * (0.5 * L - y_shock)))
     try:
-        rho_grid = _lognormal_density(g, pre, cell,
-                                      (o["f_pre"] * mass, (1 - o["f_pre"]) * mass),
+        rho_grid = _lognormal_density(g, pre, cell, phases,
                                       (o["sigma_pre"], o["sigma_post"]),
-                                      o["rho_max"] * sinks["rho_crit"])
+                                      o["rho_max"] * sinks["rho_crit"], weight)
     except ParameterError as exc:
         raise ParameterError(
             f"make_spiral: {exc} (n = {n}, particle mass {m:.3g} Msun: the density cap "
             f"rho_max x rho_crit falls with the particle mass; use more particles, a "
             f"smaller mass= or particle_mass=)") from None
+    if weight is not None:
+        # the faces thin the block: as many particles of mass m as the
+        # weighted field holds
+        n = int(round(rho_grid.sum() * cell ** 3 / m))
+        mass = n * m
     pos = _sample_cells(rho_grid, cell, n, rng, lo)
     is_pre = pos[:, 1] < y_shock
 
