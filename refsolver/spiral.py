@@ -547,7 +547,7 @@ def make_spiral(n=None, seed=1, **options):
     params.output.prefix = "spiral"
     info = _info(o, n, mass, m, L, box, y_shock, geo, sinks, state, is_pre, cooling, seed)
     desc = (f"Spiral-arm patch at R = {o['R0'] / 1000:g} kpc: {n} particles of {m:.3g} Msun "
-            f"({mass:.3g} Msun, {L:.0f} pc), clumpy cooling gas entering the arm shock "
+            f"({mass:.3g} Msun, {box[0]:.0f} x {box[1]:.0f} x {box[2]:.0f} pc), clumpy cooling gas entering the arm shock "
             f"at {geo['v_shock'] / KMS:.1f} km/s; cooling, galactic potential, "
             f"self-gravity, sinks (rho_crit {sinks['n_crit']:.3g} cm^-3, "
             f"r_out {sinks['r_out']:.3g} pc)")

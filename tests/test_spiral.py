@@ -4,14 +4,16 @@ import dataclasses
 
 import numpy as np
 import pytest
+from scipy.integrate import trapezoid
 
 from refsolver.cooling import KoyamaInutsukaCooling
 from refsolver.extpot import GalacticPotential
 from refsolver.params import ParameterError
 from refsolver.presets import (hfact_for_neighbours, jeans_mass, thesis_params,
                                uniform_sphere_density)
-from refsolver.spiral import (KMS, THESIS_OPTIONS, make_spiral, scaled_sink_params,
-                              spiral_potential)
+from refsolver.spiral import (KMS, THESIS_OPTIONS, centred_field, gaussian_field,
+                              make_spiral, scaled_sink_params, spiral_potential,
+                              taper_mean, taper_window)
 
 
 @pytest.fixture(scope="module")
@@ -178,3 +180,80 @@ def test_options_and_errors():
         make_spiral(n=1000, density=0.0)
     with pytest.raises(ParameterError, match="n_members must be >= 8"):
         make_spiral(n=1000, n_members=4)
+
+
+# ------------------------------------------------------------- faces (issue 18)
+def test_taper_window_shape_and_mean():
+    lo, hi, width, floor = -50.0, 50.0, 0.2, 0.01
+    x = np.linspace(lo, hi, 200001)
+    w = taper_window(x, lo, hi, width, floor)
+    assert w[0] == pytest.approx(floor) and w[-1] == pytest.approx(floor)
+    interior = np.abs(x) <= 0.5 * (hi - lo) - width * (hi - lo)
+    assert np.all(w[interior] == 1.0)
+    # rising from the face to the interior, continuous (smoothstep)
+    half = x <= 0
+    assert np.all(np.diff(w[half]) >= 0)
+    assert np.max(np.abs(np.diff(w))) < 1e-4
+    # the mean over the side, by quadrature against the closed form
+    assert trapezoid(w, x) / (hi - lo) == pytest.approx(taper_mean(width, floor), abs=1e-8)
+    assert taper_mean(0.0, floor) == 1.0
+    np.testing.assert_array_equal(taper_window(x, lo, hi, 0.0, floor), 1.0)
+
+
+def test_centred_field_moves_the_mass_to_the_middle():
+    rng = np.random.default_rng(5)
+    g = gaussian_field((32, 24, 16), 1.0, 11 / 3, rng)
+    # a dominant blob at cell (3, 20, 1), near a corner (periodic)
+    idx = np.indices(g.shape)
+    d2 = sum(np.minimum(abs(i - c), n - abs(i - c)) ** 2
+             for i, c, n in zip(idx, (3, 20, 1), g.shape))
+    g = g + 6.0 * np.exp(-d2 / 4.0)
+    c = centred_field(g, 2.5)
+    # a translation: the same values, the blob's peak now in the middle
+    np.testing.assert_array_equal(np.sort(c, axis=None), np.sort(g, axis=None))
+    peak = np.unravel_index(np.argmax(c), c.shape)
+    for p, n in zip(peak, c.shape):
+        assert abs(p + 0.5 - n / 2) <= 1.5
+
+
+def test_tapered_faces_of_a_uniform_field():
+    """sigma = 0: the field is uniform per phase, so the particles follow the
+    taper window itself along x and z; the box is stretched by 1/taper_mean."""
+    width, floor = 0.25, 0.01
+    opts = dict(particle_mass=2.0, mass=4e4, density=1.0, sigma_pre=0.0, sigma_post=0.0,
+                v_turb=0.0)
+    flat = make_spiral(**opts)
+    p = make_spiral(taper=width, taper_floor=floor, **opts)
+    box, box0 = np.array(p.info["box"]), np.array(flat.info["box"])
+    np.testing.assert_allclose(box / box0, 1 / taper_mean(width, floor), rtol=0.03)
+    assert p.state.mass[0] == 2.0
+    # the same mean density in the interior: the weighted volume is the block's
+    assert p.state.mass.sum() == pytest.approx(4e4, rel=0.03)
+    lo = -0.5 * box
+    for d in (0, 2):
+        s = (p.state.pos[:, d] - lo[d]) / box[d]
+        expected = (trapezoid(taper_window(np.linspace(0, 0.1, 2001), 0, 1, width, floor),
+                                 dx=0.1 / 2000) / taper_mean(width, floor))
+        got = np.mean(s < 0.1)
+        n = p.state.n_gas
+        assert got == pytest.approx(expected, abs=4 * np.sqrt(expected / n) + 0.004)
+        assert got < 0.1 * 0.3            # a block without taper: 0.1
+    with pytest.raises(ParameterError, match="taper"):
+        make_spiral(n=1000, taper=0.6)
+    with pytest.raises(ParameterError, match="taper_floor"):
+        make_spiral(n=1000, taper=0.2, taper_floor=0.0)
+
+
+def test_tapered_default_run_thins_its_faces():
+    """The default demo run's options (workflows.demo.DEMO_RUNS["full"]) at
+    1/10 of its mass: the gas's mass within 10 % of a side is at most 12 %
+    per axis (the block cut from the same seed's field without a taper:
+    7-38 %), and centring the field brings it below 5 %."""
+    from workflows.demo import DEMO_RUNS
+    o = {k: v for k, v in DEMO_RUNS["full"]["options"].items() if k not in ("t_end", "dt_out")}
+    o["mass"] /= 10
+    for centre, most in ((False, 0.12), (True, 0.05)):
+        p = make_spiral(**o, centre_field=centre)
+        box = np.array(p.info["box"])
+        s = np.minimum(p.state.pos + 0.5 * box, 0.5 * box - p.state.pos) / box
+        assert np.all(np.mean(s < 0.1, axis=0) < most)

@@ -38,13 +38,12 @@ from .pipeline import Pipeline
 #: (docs/default-problem.md).  All keep the particle mass (2 Msun), so the
 #: same sink scale.
 DEMO_RUNS = {
-    # issue 18: the thesis region's mean density in the interior of a 164 pc
-    # region whose faces fade out over a fifth of each side, cut around the
-    # density field's mass: 4.0e5 Msun in 2e5 particles of 2 Msun, to 4.5 Myr
-    # (docs/default-problem.md, "The default run")
-    "full": {"folder": "run", "options": {"particle_mass": 2.0, "mass": 2.5e5, "density": 1.0,
-                                          "taper": 0.2, "centre_field": True,
-                                          "t_end": 4.5, "dt_out": 0.1}},
+    # issue 18: the thesis region's mean density in the interior of a 204 pc
+    # region whose faces fade out over a fifth of each side: 4.0e5 Msun in
+    # 2.0e5 particles of 2 Msun, to 4.5 Myr (docs/default-problem.md, "The
+    # default run")
+    "full": {"folder": "run", "options": {"particle_mass": 2.0, "mass": 4.76e5, "density": 1.0,
+                                          "taper": 0.2, "t_end": 4.5, "dt_out": 0.1}},
     # the earlier default: a cloud complex at 8 times that density
     # (`refsolver.spiral.DEFAULTS`), 1.7 Myr in about 6 minutes
     "cloud": {"folder": "run-cloud", "options": {}},
