@@ -12,7 +12,7 @@ PYTEST_ARGS ?=
 # worker one OpenMP thread): measured in docs/testing.md
 XDIST := -n 2 --dist loadfile
 
-.PHONY: demo demo-quick demo-cloud test test-slow bench install clean
+.PHONY: demo demo-quick demo-cloud demo-faded test test-slow bench install clean
 
 demo: $(STAMP)
 	$(VENV)/bin/clustertrace demo --out out
@@ -23,6 +23,10 @@ demo-quick: $(STAMP)
 # the earlier, smaller default run (docs/default-problem.md)
 demo-cloud: $(STAMP)
 	$(VENV)/bin/clustertrace demo --out out --run cloud
+
+# the default run's region with faces that fade out (docs/default-problem.md)
+demo-faded: $(STAMP)
+	$(VENV)/bin/clustertrace demo --out out --run faded
 
 test: $(STAMP)
 	$(VPY) -m pytest $(XDIST) $(PYTEST_ARGS)

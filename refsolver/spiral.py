@@ -66,9 +66,8 @@ from .sph import sph_density
 from .state import State
 
 __all__ = ["make_spiral", "make_spiral_thesis", "scaled_sink_params", "spiral_potential",
-           "spiral_geometry", "taper_window", "taper_mean", "centred_field", "DEFAULTS", "THESIS_OPTIONS",
-           "THESIS_REGION_MASS",
-           "THESIS_REGION_SIZE"]
+           "spiral_geometry", "taper_window", "taper_mean", "centred_field", "DEFAULTS",
+           "THESIS_OPTIONS", "THESIS_REGION_MASS", "THESIS_REGION_SIZE"]
 
 #: The thesis region (thesis 3.2): 1.71e6 Msun within 250 pc.
 THESIS_REGION_MASS = 1.71e6
@@ -547,9 +546,9 @@ def make_spiral(n=None, seed=1, **options):
     params.output.prefix = "spiral"
     info = _info(o, n, mass, m, L, box, y_shock, geo, sinks, state, is_pre, cooling, seed)
     desc = (f"Spiral-arm patch at R = {o['R0'] / 1000:g} kpc: {n} particles of {m:.3g} Msun "
-            f"({mass:.3g} Msun, {box[0]:.0f} x {box[1]:.0f} x {box[2]:.0f} pc), clumpy cooling gas entering the arm shock "
-            f"at {geo['v_shock'] / KMS:.1f} km/s; cooling, galactic potential, "
-            f"self-gravity, sinks (rho_crit {sinks['n_crit']:.3g} cm^-3, "
+            f"({mass:.3g} Msun, {box[0]:.0f} x {box[1]:.0f} x {box[2]:.0f} pc), clumpy cooling "
+            f"gas entering the arm shock at {geo['v_shock'] / KMS:.1f} km/s; cooling, galactic "
+            f"potential, self-gravity, sinks (rho_crit {sinks['n_crit']:.3g} cm^-3, "
             f"r_out {sinks['r_out']:.3g} pc)")
     return Problem(name="spiral", description=desc, state=state, params=params, info=info)
 

@@ -244,13 +244,13 @@ def test_tapered_faces_of_a_uniform_field():
         make_spiral(n=1000, taper=0.2, taper_floor=0.0)
 
 
-def test_tapered_default_run_thins_its_faces():
-    """The default demo run's options (workflows.demo.DEMO_RUNS["full"]) at
+def test_faded_demo_run_thins_its_faces():
+    """The faded demo run's options (workflows.demo.DEMO_RUNS["faded"]) at
     1/10 of its mass: the gas's mass within 10 % of a side is at most 12 %
     per axis (the block cut from the same seed's field without a taper:
     7-38 %), and centring the field brings it below 5 %."""
     from workflows.demo import DEMO_RUNS
-    o = {k: v for k, v in DEMO_RUNS["full"]["options"].items() if k not in ("t_end", "dt_out")}
+    o = {k: v for k, v in DEMO_RUNS["faded"]["options"].items() if k not in ("t_end", "dt_out")}
     o["mass"] /= 10
     for centre, most in ((False, 0.12), (True, 0.05)):
         p = make_spiral(**o, centre_field=centre)

@@ -142,11 +142,12 @@ def build_parser():
     pd_ = sub.add_parser("demo", help="run the main job end to end")
     pd_.add_argument("--out", default="out", help="output folder (default: out)")
     pd_.add_argument("--quick", action="store_true", help="a smaller, faster run")
-    pd_.add_argument("--run", choices=("full", "cloud", "quick"), default=None,
+    pd_.add_argument("--run", choices=("full", "faded", "cloud", "quick"), default=None,
                      help="which run: full (default: the thesis region's mean density, "
-                          "2e5 particles to 4.5 Myr, about an hour on 2 cores), cloud (the "
-                          "earlier default, 56,000 particles to 1.7 Myr, about 6 minutes) "
-                          "or quick (= --quick)")
+                          "2e5 particles to 4.5 Myr, about 45 minutes on 2 cores), faded "
+                          "(the same with faces that fade out, so that clusters form "
+                          "inside; about 75 minutes), cloud (the earlier default, 56,000 "
+                          "particles to 1.7 Myr, about 6 minutes) or quick (= --quick)")
     pd_.add_argument("--t-end", type=float, default=None,
                      help="solver end time in Myr (default 4.5; 1.7 for cloud, 1.5 with --quick); a "
                           "rerun with a later time resumes the run")

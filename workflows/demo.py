@@ -38,12 +38,18 @@ from .pipeline import Pipeline
 #: (docs/default-problem.md).  All keep the particle mass (2 Msun), so the
 #: same sink scale.
 DEMO_RUNS = {
-    # issue 18: the thesis region's mean density in the interior of a 204 pc
-    # region whose faces fade out over a fifth of each side: 4.0e5 Msun in
-    # 2.0e5 particles of 2 Msun, to 4.5 Myr (docs/default-problem.md, "The
+    # issue 18: the thesis region's mean density, a 154 pc region of 4e5 Msun
+    # in 2e5 particles of 2 Msun, to 4.5 Myr (docs/default-problem.md, "The
     # default run")
-    "full": {"folder": "run", "options": {"particle_mass": 2.0, "mass": 4.76e5, "density": 1.0,
-                                          "taper": 0.2, "t_end": 4.5, "dt_out": 0.1}},
+    "full": {"folder": "run", "options": {"n": 200000, "mass": 4e5, "density": 1.0,
+                                          "t_end": 4.5, "dt_out": 0.1}},
+    # the same mean density in the interior of a 204 pc region whose faces
+    # fade out over a fifth of each side (4.0e5 Msun in 199,748 particles of
+    # 2 Msun): its clusters form inside, but it needs about 75 minutes
+    # (docs/default-problem.md, "The run with faded faces")
+    "faded": {"folder": "run-faded", "options": {"particle_mass": 2.0, "mass": 4.76e5,
+                                                 "density": 1.0, "taper": 0.2,
+                                                 "t_end": 4.5, "dt_out": 0.1}},
     # the earlier default: a cloud complex at 8 times that density
     # (`refsolver.spiral.DEFAULTS`), 1.7 Myr in about 6 minutes
     "cloud": {"folder": "run-cloud", "options": {}},
