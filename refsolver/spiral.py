@@ -331,19 +331,14 @@ def taper_mean(width, floor):
 
 def _lognormal_density(g, pre, cell, masses, sigmas, rho_max, weight=None):
     """ln rho = ln rho_med(phase) + sigma(phase) g, each phase normalised to its
-    mass, capped at rho_max (mass kept by rescaling the uncapped cells).
-
-    With ``weight`` (the faces' taper), ``masses`` are instead the phases'
-    mean densities: each phase's field is normalised to its mean density and
-    capped as above, and only then weighted, so the interior is the
-    untapered field and the mass is what the weighted field holds (a
-    realisation's clumps at a face are thinned, not moved inwards)."""
+    mass, capped at rho_max (mass kept by rescaling the uncapped cells), and
+    then multiplied by ``weight`` (the faces' taper; None: 1), so that the
+    interior is the unweighted field and a realisation's clumps at a face
+    are thinned, not moved inwards."""
     rho = np.empty_like(g)
     dv = cell ** 3
     for sel, mass, sig in ((pre, masses[0], sigmas[0]), (~pre, masses[1], sigmas[1])):
         r = np.exp(sig * g[sel])
-        if weight is not None:
-            mass = mass * r.size * dv          # the mean density over the phase's cells
         r *= mass / (r.sum() * dv)
         for _ in range(100):
             capped = r >= rho_max
@@ -489,11 +484,13 @@ def make_spiral(n=None, seed=1, **options):
         weight = wx[:, None, None] * wy[None, :, None] * wz[None, None, :]
     phases = (o["f_pre"] * mass, (1 - o["f_pre"]) * mass)
     if weight is not None:
-        # the untapered block's mean density of each phase (its share of the
-        # block upstream and downstream of y_shock)
+        # the unweighted field of the stretched box holds each phase at the
+        # untapered block's mean density (its share of the block upstream and
+        # downstream of y_shock)
         xz = L * o["thickness"] * L
-        phases = (phases[0] / (xz * (y_shock + 0.5 * L)),
-                  phases[1] / (xz * (0.5 * L - y_shock)))
+        cells_pre = np.count_nonzero(pre)
+        phases = (phases[0] / (xz * (y_shock + 0.5 * L)) * cells_pre * cell ** 3,
+                  phases[1] / (xz * (0.5 * L - y_shock)) * (pre.size - cells_pre) * cell ** 3)
     try:
         rho_grid = _lognormal_density(g, pre, cell, phases,
                                       (o["sigma_pre"], o["sigma_post"]),
