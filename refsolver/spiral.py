@@ -478,12 +478,11 @@ def make_spiral(n=None, seed=1, **options):
     if o["centre_field"]:
         g = centred_field(g, o["sigma_post"])
     weight = None
+    phases = (o["f_pre"] * mass, (1 - o["f_pre"]) * mass)
     if taper > 0:
         wx, wy, wz = (taper_window(lo[d] + (np.arange(shape[d]) + 0.5) * cell,
                                    lo[d], -lo[d], taper, floor) for d in range(3))
         weight = wx[:, None, None] * wy[None, :, None] * wz[None, None, :]
-    phases = (o["f_pre"] * mass, (1 - o["f_pre"]) * mass)
-    if weight is not None:
         # the unweighted field of the stretched box holds each phase at the
         # untapered block's mean density (its share of the block upstream and
         # downstream of y_shock)
